@@ -118,3 +118,21 @@ def test_wrong_history_length_from_the_dataset(make_config, stats):
     with pytest.raises(ValueError, match="expected a history of 8 frames.*got 4"):
         preprocessor(raw_training_batch(frames=4))
     assert torch.is_tensor(preprocessor(raw_training_batch())["observation.cotinyvla.pixel_values"])
+
+
+def test_unknown_intervention_lists_the_choices(make_config):
+    with pytest.raises(ValueError, match=r"(?s)test_time_intervention: unknown 'blur'.*occlude_wrist"):
+        make_config(test_time_intervention="blur")
+
+
+def test_given_plan_without_its_text(make_config):
+    with pytest.raises(ValueError, match=r"given_plan needs the PLAN text in --policy.intervention_text"):
+        make_config(test_time_intervention="given_plan")
+
+
+def test_paraphrase_of_an_instruction_outside_the_lexicon(make_config, stats):
+    config = make_config(test_time_intervention="paraphrase")
+    policy = CoTinyVLAPolicy(config).eval()
+    preprocessor, _ = make_cotinyvla_pre_post_processors(config, stats)
+    with pytest.raises(ValueError, match=r"no paraphrase of 'juggle three oranges'.*--policy.intervention_text"):
+        policy.select_action(preprocessor(env_observation(task="juggle three oranges")))

@@ -1,46 +1,87 @@
-"""The closed loop computes what training computes, and its cache is exact."""
+"""The closed loop computes what training computes: cached prefix, streamed frames and decoding are exact."""
 
+import pytest
 import torch
 from helpers import THIRD, WRIST, env_observation, raw_training_batch, training_batch
 
+from lerobot_cotinyvla.inference import Stream
 from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.paraphrase import is_executable
+from lerobot_cotinyvla.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.reasoning import GripperState, parse_think
+from lerobot_cotinyvla.vla_model import StreamInputs
+
+TASK = "pick up the black bowl next to the ramekin and place it on the plate"
+GIVEN_PLAN = "1. reach the bowl\n2. grasp the bowl\n3. place the bowl"
 
 
 def build(make_config, stats, **overrides):
     torch.manual_seed(0)
     config = make_config(**overrides)
-    preprocessor, postprocessor = make_cotinyvla_pre_post_processors(config, stats)
+    preprocessor, _ = make_cotinyvla_pre_post_processors(config, stats)
     return CoTinyVLAPolicy(config).eval(), preprocessor
 
 
-def chunk_prompt(policy, pre, plan: str | None = None):
-    """The stream up to <|think_start|> of one training sample, its images and its state."""
+def run_steps(policy, pre, steps: int, **observation):
+    """select_action for ``steps`` env steps with a new observation each; the frames and the last chunk."""
+    frames, actions = [], []
+    for step in range(steps):
+        batch = pre(env_observation(seed=step, task=TASK, **observation))
+        frames.append((batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0]))
+        actions.append(policy.select_action(batch)[0])
+        state = batch["observation.state"]
+    episode = policy.engine.episodes[0]
+    return frames, torch.stack([actions[-1], *episode.actions]), state
+
+
+def full_recompute(policy, frames, instruction, state, plan_ids=None, think_ids=None):
+    """The action chunk from one uncached forward pass over the whole stream (what training computes)."""
     layout = policy.model.layout
-    batch = training_batch(pre, raw_training_batch(batch_size=1))
-    episode = layout.episode_prefix("pick up the bowl")
-    if plan is not None:
-        episode = episode + layout.plan_span(plan, target=False)
-    prompt = episode + layout.frame_segment(8, ["third", "wrist"]) + layout.chunk_prefix()
-    prompt = prompt + layout.think_span(None, target=False)
-    images = (
-        batch["observation.cotinyvla.pixel_values"][0].flatten(0, 1),
-        batch["observation.cotinyvla.image_grid_thw"][0],
+    views = policy.config.view_names
+    ids = layout.episode_prefix(instruction).ids
+    if plan_ids is not None:
+        ids += [layout.plan_start_id, *plan_ids, layout.plan_end_id, *layout.newline.ids]
+    ids += layout.frame_segment(len(frames), views).ids + layout.chunk_prefix().ids
+    if think_ids is not None:
+        ids += [layout.think_start_id, *think_ids, layout.think_end_id]
+    ids += [layout.query_id]
+    inputs = StreamInputs(
+        torch.tensor([ids]),
+        None,
+        torch.cat([patches.flatten(0, 1) for patches, _ in frames]),
+        torch.cat([grid for _, grid in frames]),
+        state,
     )
-    return prompt.ids, images, batch["observation.state"][:, -1]
+    with torch.no_grad():
+        hidden, _ = policy.model.hidden_states(inputs)
+        return policy.model.action_chunk(hidden[:, -1])[0], hidden[:, -1]
 
 
-def test_incremental_decoding_matches_a_full_recompute(make_config, stats):
+@pytest.mark.parametrize("constrained", [True, False])
+def test_streamed_frames_and_cached_prefix_equal_a_full_recompute(make_config, stats, constrained):
+    policy, pre = build(make_config, stats, constrained_think=constrained)
+    frames, chunk, state = run_steps(policy, pre, 9)  # chunk 2 is due at step 8: frames 1..8 were streamed
+    episode = policy.engine.episodes[0]
+    record = episode.chunks[-1]
+    assert not record.initial and record.streamed_frame_seconds > 0
+    expected, _ = full_recompute(policy, frames[1:9], TASK, state, episode.plan_ids, record.think_ids)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
+def test_a_multi_token_append_continues_the_gated_deltanet_state(make_config, stats):
+    """HF's Gated DeltaNet restarts its state on a multi-token call with a cache; ours continues it."""
     policy, pre = build(make_config, stats)
     engine, layout = policy.engine, policy.model.layout
-    prompt, images, state = chunk_prompt(policy, pre, plan="1. reach the bowl")
-    continuation = layout.text("Phase: step 1").ids
+    batch = training_batch(pre, raw_training_batch(batch_size=1))
+    images = (batch[PIXEL_VALUES][0].flatten(0, 1), batch[IMAGE_GRID_THW][0])
+    prefix = layout.episode_prefix(TASK).ids
+    rest = layout.frame_segment(8, ["third", "wrist"]).ids + layout.text("Phase: step 1").ids
     with torch.no_grad():
-        _, cache, position = engine.prefill(prompt, images, state)
-        for token in continuation:
-            hidden, cache, position = engine._feed([token], cache, position, state.device)
-        full, _, _ = engine.prefill(prompt + continuation, images, state)
-    torch.testing.assert_close(hidden[:, -1], full[:, -1], atol=1e-4, rtol=1e-4)
+        stream = Stream()
+        engine.extend(stream, prefix)
+        appended = engine.extend(stream, rest, images=images)
+        whole = engine.extend(Stream(), prefix + rest, images=images)
+    torch.testing.assert_close(appended[:, -1], whole[:, -1], atol=1e-4, rtol=1e-4)
 
 
 def test_evaluation_chunk_equals_the_training_forward_on_the_same_stream(make_config, stats):
@@ -65,7 +106,7 @@ def test_the_frame_window_rolls_one_step_per_call(make_config, stats):
     frames = []
     for step in range(6):
         batch = pre(env_observation(seed=step))
-        frames.append(batch["observation.cotinyvla.pixel_values"][0])
+        frames.append(batch[PIXEL_VALUES][0])
         policy.engine.observe(batch)
     window = [patches for patches, _ in policy.engine.episodes[0].frames]
     assert len(window) == 4
@@ -73,25 +114,133 @@ def test_the_frame_window_rolls_one_step_per_call(make_config, stats):
         torch.testing.assert_close(kept, expected)
 
 
+def test_strided_history_streams_frames_from_before_the_previous_chunk(make_config, stats):
+    policy, pre = build(make_config, stats, frames_per_view=4, frame_stride=3, use_think=False)
+    frames, chunk, state = run_steps(policy, pre, 9)
+    plan_ids = policy.engine.episodes[0].plan_ids
+    expected, _ = full_recompute(policy, [frames[i] for i in (0, 2, 5, 8)], TASK, state, plan_ids)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
 def test_batched_environments_keep_their_own_episode(make_config, stats):
     policy, pre = build(make_config, stats)
     first, second = env_observation(seed=1), env_observation(seed=2, task="put the bowl on the plate")
     batch = {key: torch.cat([first[key], second[key]]) for key in (THIRD, WRIST, "observation.state")}
     batch["task"] = first["task"] + second["task"]
-    together = policy.select_action(pre(batch))
+    together = [policy.select_action(pre(batch)) for _ in range(9)]
+    records_together = policy.chunk_records
     policy.reset()
-    alone = policy.select_action(pre(second))
-    torch.testing.assert_close(together[1:], alone, atol=1e-5, rtol=1e-5)
+    alone = [policy.select_action(pre(second)) for _ in range(9)]
+    torch.testing.assert_close(torch.stack([a[1] for a in together]), torch.cat(alone), atol=1e-5, rtol=1e-5)
+    assert [r.think for r in records_together[1]] == [r.think for r in policy.chunk_records[0]]
     assert len(policy.chunk_records) == 1
 
 
-def test_the_query_after_a_decoded_think_equals_a_full_recompute(make_config, stats):
-    policy, pre = build(make_config, stats, max_think_tokens=5)
-    engine, layout = policy.engine, policy.model.layout
-    prompt, images, state = chunk_prompt(policy, pre)
-    with torch.no_grad():
-        think, _, query_hidden = engine.greedy(
-            prompt, images, state, layout.think_end_id, 5, then=[layout.think_end_id, layout.query_id]
-        )
-        full, _, _ = engine.prefill(prompt + think + [layout.think_end_id, layout.query_id], images, state)
-    torch.testing.assert_close(query_hidden, full[:, -1], atol=1e-4, rtol=1e-4)
+@pytest.mark.parametrize("seed", range(4))
+def test_constrained_think_always_parses_for_an_untrained_model(make_config, stats, seed):
+    torch.manual_seed(seed)
+    config = make_config(test_time_intervention="given_plan", intervention_text=GIVEN_PLAN)
+    policy = CoTinyVLAPolicy(config).eval()
+    pre, _ = make_cotinyvla_pre_post_processors(config, stats)
+    for step in range(17):
+        policy.select_action(pre(env_observation(seed=seed * 100 + step, task=TASK)))
+    records = policy.chunk_records[0]
+    assert len(records) == 3
+    for record in records:
+        think = parse_think(record.think, num_plan_steps=3)
+        assert think.gripper in GripperState and not record.malformed
+        assert record.forward_passes < len(record.think_ids) + 1  # template and forced tokens cost no pass
+
+
+def test_a_too_small_slot_cap_truncates_cleanly_and_is_counted(make_config, stats):
+    policy, pre = build(
+        make_config, stats, max_think_slot_tokens=1, test_time_intervention="given_plan", intervention_text=GIVEN_PLAN
+    )
+    policy.select_action(pre(env_observation(task=TASK)))
+    record = policy.chunk_records[0][0]
+    think = parse_think(record.think, num_plan_steps=3)
+    assert record.truncated and not record.malformed
+    assert len(policy.model.layout.text(f" {think.phase}").ids) >= 1
+
+
+def test_an_unconstrained_think_cut_by_its_cap_is_counted_as_truncated(make_config, stats):
+    policy, pre = build(make_config, stats, constrained_think=False, max_think_tokens=3)
+    policy.select_action(pre(env_observation(task=TASK)))
+    record = policy.chunk_records[0][0]
+    assert len(record.think_ids) == 3 and record.truncated and record.malformed
+
+
+def intervened(make_config, stats, name, text=None, use_think=False):
+    policy, pre = build(make_config, stats, use_think=use_think, test_time_intervention=name, intervention_text=text)
+    frames, chunk, state = run_steps(policy, pre, 9)
+    return policy, frames, chunk, state
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "instruction"),
+    [
+        ("politeness", None, f"please {TASK}"),
+        ("politeness", "kindly", f"kindly {TASK}"),
+        ("paraphrase", "grab the black bowl beside the ramekin and put it on the plate", None),
+    ],
+)
+def test_instruction_interventions_change_only_the_instruction(make_config, stats, name, text, instruction):
+    policy, frames, chunk, state = intervened(make_config, stats, name, text)
+    episode = policy.engine.episodes[0]
+    assert episode.instruction == (instruction or text)
+    expected, _ = full_recompute(policy, frames[1:9], episode.instruction, state, episode.plan_ids)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
+def test_the_default_paraphrase_keeps_the_objects(make_config, stats):
+    policy, *_ = intervened(make_config, stats, "paraphrase")
+    instruction = policy.engine.episodes[0].instruction
+    assert instruction != TASK and is_executable(TASK, instruction)
+
+
+@pytest.mark.parametrize(("name", "plan"), [("empty_plan", ""), ("given_plan", GIVEN_PLAN)])
+def test_plan_interventions_replace_the_plan_and_nothing_else(make_config, stats, name, plan):
+    policy, frames, chunk, state = intervened(make_config, stats, name, plan or None)
+    episode = policy.engine.episodes[0]
+    assert episode.plan_text == plan
+    plan_ids = policy.model.layout.text(plan).ids
+    expected, _ = full_recompute(policy, frames[1:9], TASK, state, plan_ids)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
+def test_no_reasoning_removes_both_spans(make_config, stats):
+    policy, frames, chunk, state = intervened(make_config, stats, "no_reasoning", use_think=True)
+    record = policy.chunk_records[0][-1]
+    assert record.plan is None and record.think is None and record.generated_tokens == 0
+    expected, _ = full_recompute(policy, frames[1:9], TASK, state)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("name", "history"), [("repeat_last_frame", [8] * 8), ("reverse_history", list(range(8, 0, -1)))]
+)
+def test_history_interventions_reorder_the_frames(make_config, stats, name, history):
+    policy, frames, chunk, state = intervened(make_config, stats, name)
+    plan_ids = policy.engine.episodes[0].plan_ids
+    expected, _ = full_recompute(policy, [frames[i] for i in history], TASK, state, plan_ids)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize(("name", "view"), [("occlude_third", 0), ("occlude_wrist", 1)])
+def test_occlusion_blacks_out_one_view_only(make_config, stats, name, view):
+    policy, frames, chunk, state = intervened(make_config, stats, name)
+    _, pre = build(make_config, stats)
+    camera = (THIRD, WRIST)[view]
+    black = []
+    for step in range(1, 9):
+        observation = env_observation(seed=step, task=TASK)
+        observation[camera] = torch.zeros_like(observation[camera])
+        batch = pre(observation)
+        black.append((batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0]))
+    kept = [frame for frame, _ in policy.engine.episodes[0].frames]
+    for step, (patches, _) in enumerate(black, start=1):
+        torch.testing.assert_close(kept[step - 1][view], patches[view])
+        torch.testing.assert_close(kept[step - 1][1 - view], frames[step][0][1 - view])
+    plan_ids = policy.engine.episodes[0].plan_ids
+    expected, _ = full_recompute(policy, black, TASK, state, plan_ids)
+    torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)

@@ -132,7 +132,9 @@ def test_a_chunk_serves_eight_steps_and_the_plan_is_generated_once(make_config, 
     assert len(chunks) == 2
     assert chunks[0].initial and not chunks[1].initial
     assert chunks[0].plan == chunks[1].plan
-    assert chunks[1].generated_tokens <= policy.config.max_think_tokens
+    plan_ids = policy.engine.episodes[0].plan_ids
+    assert chunks[0].generated_tokens == len(plan_ids) + len(chunks[0].think_ids)
+    assert chunks[1].generated_tokens == len(chunks[1].think_ids)  # no PLAN tokens: it is not regenerated
     policy.reset()
     assert policy.chunk_records == []
 

@@ -8,6 +8,7 @@ from fractions import Fraction
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
+from .interventions import Intervention
 from .scheduler import WarmupRatioSchedulerConfig
 
 VIEW_CHOICES = ("both", "third", "wrist")
@@ -45,7 +46,13 @@ class CoTinyVLAConfig(PreTrainedConfig):
         load_backbone_weights: load `backbone`'s pretrained weights for a fresh policy.
         proprio_hidden_dim: hidden width of the 2-layer proprio MLP (8 -> 1024 -> hidden: ~1M params).
         action_head_hidden_dim: hidden width of the 2-layer action head on the query token.
-        max_plan_tokens / max_think_tokens: greedy-decoding caps at inference (paper: 120).
+        max_plan_tokens / max_think_tokens: greedy-decoding caps at inference (paper: 120); with
+            constrained_think the THINK is decoded under its schema instead (template inserted, Gripper
+            one of three values, Phase step one of the PLAN's) and each free slot is capped at
+            max_think_slot_tokens.
+        test_time_intervention / intervention_text: the paper's test-time interventions
+            (`interventions.INTERVENTIONS`: empty_plan, given_plan, no_reasoning, repeat_last_frame,
+            reverse_history, occlude_third, occlude_wrist, paraphrase, politeness).
         action_loss_weight / reasoning_loss_weight: alpha and beta of the paper's loss.
     """
 
@@ -92,6 +99,12 @@ class CoTinyVLAConfig(PreTrainedConfig):
     max_plan_tokens: int = 120
     max_think_tokens: int = 120
 
+    # Inference.
+    constrained_think: bool = True
+    max_think_slot_tokens: int = 16
+    test_time_intervention: str = "none"
+    intervention_text: str | None = None
+
     # Instruction augmentation (training only).
     paraphrase_prob: float = 0.8
     paraphrase_seed: int = 42
@@ -128,6 +141,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
             raise ValueError(
                 f"image_size: Qwen3.5 encodes 32x32-pixel blocks (16-px patches merged 2x2); got {self.image_size}"
             )
+        if self.max_think_slot_tokens < 1:
+            raise ValueError(f"max_think_slot_tokens: expected at least 1, got {self.max_think_slot_tokens}")
+        Intervention(self.test_time_intervention, self.intervention_text)  # validates the names
         self.frame_stride_in_dataset_frames  # noqa: B018  (validates frame_stride against the fps)
 
     @property

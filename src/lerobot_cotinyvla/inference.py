@@ -1,75 +1,212 @@
-"""Closed-loop inference: per-environment episode state, greedy PLAN/THINK decoding, action chunks.
+"""Closed-loop inference: cached episode prefix, streamed frames, schema-constrained THINK, action chunks.
 
-Per episode the PLAN is generated once, greedily, from the episode segment and cached as token ids.
-Per chunk the stream (episode segment + PLAN, the frame window, proprio) is run through the backbone,
-THINK is decoded greedily up to its token cap, and the action head reads the query token that follows.
-Frames arrive every environment step and are kept in a rolling window per environment; at the start
-of an episode the window is filled with the first frame.
+Per environment and episode:
+
+- the episode segment (instruction, PLAN) is computed once; the PLAN is decoded greedily into it, and
+  its cache (attention KV and Gated DeltaNet states) is the start of every chunk's stream;
+- while a chunk executes open loop, each frame pair of the next chunk's window is fed into a copy of
+  that cache as it arrives, so that when the chunk is due only the newest frame pair, the proprio
+  token, THINK and the action query are left;
+- THINK is decoded under its schema (`decoding.py`), and the action head reads the query from the
+  forward pass that closes THINK.
+
+Every cached extension equals a full recompute of the same sequence (`hybrid_cache.py`; tested).
 """
 
 from __future__ import annotations
 
+import logging
 import time
-from collections import deque
+from collections import defaultdict, deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
+from transformers.cache_utils import Cache
 
 from .configuration_cotinyvla import CoTinyVLAConfig
-from .processor_cotinyvla import (
-    IMAGE_GRID_THW,
-    PIXEL_VALUES,
-)
+from .decoding import SchemaThinkDecoder, Span, StreamCursor, greedy_span
+from .hybrid_cache import copy_cache
+from .interventions import Frame, Intervention
+from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
 from .reasoning import ReasoningFormatError, parse_plan, parse_think
 from .vla_model import CoTinyVLAModel, StreamInputs
+
+logger = logging.getLogger(__name__)
+
+STAGES = ("preprocessing", "plan", "frames", "vision_language", "generation", "projector", "action_head")
 
 
 @dataclass
 class ChunkRecord:
-    """What the policy produced for one chunk, for logs and reports."""
+    """What the policy produced for one chunk, and what it cost, for logs and reports.
+
+    ``stage_seconds``: host-side preparation ("preprocessing"), the episode prefix with its PLAN
+    ("plan", first chunk only), frame pairs fed when the chunk was due ("frames"), the forward pass of
+    the chunk segment ("vision_language", which contains the "projector"), THINK decoding
+    ("generation") and the "action_head". ``streamed_frame_seconds`` is the frame ingestion done in the
+    steps before the chunk was due, while the previous chunk executed.
+    """
 
     plan: str | None
     think: str | None
+    think_ids: list[int] | None
     generated_tokens: int
+    forward_passes: int
     truncated: bool
     malformed: bool
     initial: bool
     seconds: float
+    stage_seconds: dict[str, float]
+    streamed_frame_seconds: float
+    peak_memory_bytes: int | None
+
+
+@dataclass
+class Stream:
+    """A cached token stream: the backbone cache and the next free rotary position."""
+
+    cache: Cache | None = None
+    next_position: int = 0
+
+    def copy(self) -> Stream:
+        return Stream(copy_cache(self.cache), self.next_position)
+
+
+@dataclass
+class PendingWindow:
+    """The stream of the chunk due at ``due_step``: the prefix plus the frame pairs fed so far."""
+
+    due_step: int
+    stream: Stream
+    frames_fed: int = 0
 
 
 @dataclass
 class EpisodeState:
     """Everything one environment's episode carries between calls."""
 
-    frames: deque  # (patches (V, P, D), grid (V, 3)) per environment step, newest last
+    frames: deque[Frame]  # one per environment step, newest last
+    step: int = -1  # the newest observed environment step
+    instruction: str | None = None
+    prefix: Stream | None = None  # episode segment with its PLAN
     plan_ids: list[int] | None = None
     plan_text: str | None = None
+    next_window: PendingWindow | None = None
+    streamed_frame_seconds: float = 0.0
     actions: deque = field(default_factory=deque)
     chunks: list[ChunkRecord] = field(default_factory=list)
+
+
+class StageTimer:
+    """Seconds per stage of one chunk (synchronising the GPU at stage boundaries)."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def stage(self, name: str):
+        self.sync()
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.sync()
+            self.seconds[name] += time.perf_counter() - started
+
+    def sync(self) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
 
 
 class ClosedLoopEngine:
     def __init__(self, model: CoTinyVLAModel, config: CoTinyVLAConfig):
         self.model = model
         self.config = config
+        self.intervention = Intervention(
+            config.test_time_intervention, config.intervention_text, config.paraphrase_seed
+        )
+        self.use_plan = config.use_plan and not self.intervention.removes_reasoning
+        self.use_think = config.use_think and not self.intervention.removes_reasoning
         self.window_steps = (config.frames_per_view - 1) * config.frame_stride + 1
+        self.think_decoder = SchemaThinkDecoder(model.layout, config.max_think_slot_tokens)
         self.episodes: list[EpisodeState] = []
+        self._black_patches: torch.Tensor | None = None
+
+    @property
+    def device(self) -> torch.device:
+        return self.model.reasoning_embeddings.device
 
     def reset(self) -> None:
         self.episodes = []
 
+    # Observations ----------------------------------------------------------------------------------
+
     def observe(self, batch: dict[str, torch.Tensor]) -> None:
-        """Add this step's frames of every environment to its window."""
+        """Add this step's frames of every environment to its window and feed the next chunk's stream."""
         patches, grid = batch[PIXEL_VALUES], batch[IMAGE_GRID_THW]  # (B, V, P, D), (B, V, 3) for T=1
         if not self.episodes:
             self.episodes = [EpisodeState(frames=deque(maxlen=self.window_steps)) for _ in range(patches.shape[0])]
         if len(self.episodes) != patches.shape[0]:
             raise ValueError(f"batch has {patches.shape[0]} environments, the episode has {len(self.episodes)}")
-        for episode, frame, frame_grid in zip(self.episodes, patches, grid, strict=True):
+        for episode, frame_patches, frame_grid in zip(self.episodes, patches, grid, strict=True):
+            frame = self.occluded((frame_patches, frame_grid))
+            episode.step += 1
             if not episode.frames:
-                episode.frames.extend([(frame, frame_grid)] * self.window_steps)
+                episode.frames.extend([frame] * self.window_steps)  # before the episode: its first frame
             else:
-                episode.frames.append((frame, frame_grid))
+                episode.frames.append(frame)
+            if episode.next_window is not None and episode.next_window.due_step > episode.step:
+                started = time.perf_counter()
+                self.feed_arrived_frames(episode, episode.next_window)
+                episode.streamed_frame_seconds += time.perf_counter() - started
+
+    def occluded(self, frame: Frame) -> Frame:
+        view = self.intervention.occluded_view
+        if view is None or view not in self.config.view_names:
+            return frame
+        patches = frame[0].clone()
+        patches[self.config.view_names.index(view)] = self.black_patches(frame).to(patches)
+        return patches, frame[1]
+
+    def black_patches(self, frame: Frame) -> torch.Tensor:
+        if self._black_patches is None:
+            size = self.config.image_size
+            black = self.model.processor.image_processor(
+                images=[torch.zeros(3, size, size)], do_resize=False, do_rescale=False, return_tensors="pt"
+            )["pixel_values"]
+            self._black_patches = black.reshape(frame[0].shape[1:])
+        return self._black_patches
+
+    def window_steps_of(self, due_step: int) -> list[int]:
+        """Environment steps of the history frames of the chunk due at ``due_step``, oldest first."""
+        stride, count = self.config.frame_stride, self.config.frames_per_view
+        return [max(0, due_step - (count - 1 - i) * stride) for i in range(count)]
+
+    def frame_at(self, episode: EpisodeState, step: int) -> Frame:
+        return episode.frames[len(episode.frames) - 1 - (episode.step - step)]
+
+    def feed_arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> None:
+        """Feed the window's frame pairs that have arrived and are not yet in its stream, in one pass."""
+        steps = self.window_steps_of(window.due_step)
+        arrived = [i for i in range(window.frames_fed, len(steps)) if steps[i] <= episode.step]
+        if not arrived:
+            return
+        frames = [self.frame_at(episode, steps[i]) for i in arrived]
+        self.feed_frames(window.stream, frames, first_index=arrived[0] + 1)
+        window.frames_fed = arrived[-1] + 1
+
+    def feed_frames(self, stream: Stream, frames: list[Frame], first_index: int) -> None:
+        layout = self.model.layout
+        ids = []
+        for index in range(first_index, first_index + len(frames)):
+            ids += layout.frame_step(index, self.config.view_names).ids
+        pixel_values = torch.cat([patches.flatten(0, 1) for patches, _ in frames])
+        image_grid_thw = torch.cat([grid for _, grid in frames])
+        self.extend(stream, ids, images=(pixel_values, image_grid_thw))
+
+    # Actions ---------------------------------------------------------------------------------------
 
     def next_actions(self, batch: dict[str, torch.Tensor], state: torch.Tensor) -> torch.Tensor:
         """One action per environment from its queue, computing a chunk where the queue is empty."""
@@ -78,127 +215,178 @@ class ClosedLoopEngine:
             if not episode.actions:
                 chunk = self.chunk(env_index, batch, state)[: self.config.n_action_steps]
                 episode.actions.extend(chunk)
+                if episode.prefix is not None and self.intervention.streams_frames:
+                    due = episode.step + len(chunk)
+                    episode.next_window = PendingWindow(due, episode.prefix.copy())
             actions.append(episode.actions.popleft())
         return torch.stack(actions)
 
     def chunk(self, env_index: int, batch: dict[str, torch.Tensor], state: torch.Tensor) -> torch.Tensor:
         """The (chunk_size, action_dim) normalised action chunk of one environment."""
         started = time.perf_counter()
+        timer = StageTimer(self.device)
+        if self.device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(self.device)
         episode = self.episodes[env_index]
         layout = self.model.layout
-        episode_ids = layout.episode_prefix(batch["task"][env_index]).ids
-        chunk_ids = layout.chunk_prefix().ids
-        if not self.config.use_think:
-            chunk_ids = chunk_ids + layout.query().ids
         initial = not episode.chunks
-        generated = 0
-        truncated = False
-        if self.config.use_plan:
-            episode_ids = episode_ids + layout.plan_span(None, target=False).ids
-            if episode.plan_ids is None:
-                episode.plan_ids, plan_truncated, _ = self.greedy(
-                    episode_ids, None, None, layout.plan_end_id, self.config.max_plan_tokens
-                )
-                episode.plan_text = layout.tokenizer.decode(episode.plan_ids)
-                generated += len(episode.plan_ids)
-                truncated |= plan_truncated
-            episode_ids = episode_ids + episode.plan_ids + [layout.plan_end_id] + layout.newline.ids
+        generated, forward_passes, truncated = 0, 0, False
 
-        frames = [episode.frames[i] for i in range(len(episode.frames) - 1, -1, -self.config.frame_stride)][::-1]
-        frames = frames[-self.config.frames_per_view :]
-        pixel_values = torch.cat([patches.flatten(0, 1) for patches, _ in frames])
-        image_grid_thw = torch.cat([grid for _, grid in frames])
-        frame_ids = layout.frame_segment(len(frames), self.config.view_names).ids
-        prompt = episode_ids + frame_ids + chunk_ids
-        images = (pixel_values, image_grid_thw)
-        proprio = state[env_index : env_index + 1]
+        with timer.stage("plan"):
+            instruction = self.intervention.instruction(batch["task"][env_index])
+            if episode.prefix is None or instruction != episode.instruction:
+                plan, forward_passes = self.build_prefix(episode, instruction)
+                generated, truncated = len(plan.ids), plan.truncated
 
-        think_text = None
-        if self.config.use_think:
-            prompt = prompt + layout.think_span(None, target=False).ids
-            think_ids, think_truncated, query_hidden = self.greedy(
-                prompt,
-                images,
-                proprio,
-                layout.think_end_id,
-                self.config.max_think_tokens,
-                then=[layout.think_end_id, layout.query_id],
+        with timer.stage("preprocessing"):
+            window = episode.next_window
+            episode.next_window = None
+            if window is None or window.due_step != episode.step or not self.intervention.streams_frames:
+                window = PendingWindow(episode.step, episode.prefix.copy())
+            history = [self.frame_at(episode, step) for step in self.window_steps_of(episode.step)]
+            proprio = state[env_index : env_index + 1].to(self.device)
+            chunk_ids = layout.chunk_prefix().ids + (
+                layout.think_span(None, target=False).ids if self.use_think else layout.query().ids
             )
-            think_text = layout.tokenizer.decode(think_ids)
-            generated += len(think_ids)
-            truncated |= think_truncated
-        else:
-            query_hidden = self.prefill(prompt, images, proprio)[0][:, -1]
-        actions = self.model.action_chunk(query_hidden)[0]
-        episode.chunks.append(
-            ChunkRecord(
-                plan=episode.plan_text,
-                think=think_text,
-                generated_tokens=generated,
-                truncated=truncated,
-                malformed=self.malformed(episode.plan_text, think_text),
-                initial=initial,
-                seconds=time.perf_counter() - started,
-            )
+
+        with timer.stage("frames"):
+            if self.intervention.streams_frames:
+                self.feed_arrived_frames(episode, window)
+            else:
+                self.feed_frames(window.stream, self.intervention.history(history), first_index=1)
+
+        with self.timed_module(self.model.proprio_projector, timer, "projector"):
+            cursor = self.cursor(window.stream, proprio, timer)
+            cursor.write(chunk_ids)
+            think = None
+            if self.use_think:
+                think = self.decode_think(cursor, episode.plan_text)
+                cursor.write([layout.think_end_id, layout.query_id])
+                generated += len(think.ids)
+                truncated |= think.truncated
+            query_hidden = cursor.flush()
+        forward_passes += cursor.forward_passes
+
+        with timer.stage("action_head"):
+            actions = self.model.action_chunk(query_hidden)[0]
+
+        think_text = None if think is None else layout.tokenizer.decode(think.ids)
+        record = ChunkRecord(
+            plan=episode.plan_text,
+            think=think_text,
+            think_ids=None if think is None else think.ids,
+            generated_tokens=generated,
+            forward_passes=forward_passes,
+            truncated=truncated,
+            malformed=self.malformed(episode.plan_text, think_text),
+            initial=initial,
+            seconds=time.perf_counter() - started,
+            stage_seconds={name: timer.seconds.get(name, 0.0) for name in STAGES},
+            streamed_frame_seconds=episode.streamed_frame_seconds,
+            peak_memory_bytes=torch.cuda.max_memory_allocated(self.device) if self.device.type == "cuda" else None,
         )
+        episode.streamed_frame_seconds = 0.0
+        episode.chunks.append(record)
+        logger.debug("env %d chunk %d: %s", env_index, len(episode.chunks), record)
         return actions
+
+    @staticmethod
+    @contextmanager
+    def timed_module(module: torch.nn.Module, timer: StageTimer, name: str):
+        """Add the time of ``module``'s forward calls to stage ``name`` (nested inside another stage)."""
+        started: list[float] = []
+
+        def before(*_) -> None:
+            timer.sync()
+            started.append(time.perf_counter())
+
+        def after(*_) -> None:
+            timer.sync()
+            timer.seconds[name] += time.perf_counter() - started.pop()
+
+        hooks = [module.register_forward_pre_hook(before), module.register_forward_hook(after)]
+        try:
+            yield
+        finally:
+            for hook in hooks:
+                hook.remove()
+
+    def cursor(self, stream: Stream, proprio: torch.Tensor | None, timer: StageTimer | None = None) -> StreamCursor:
+        """A cursor on ``stream``; its first pass is the chunk segment's forward, the others generation."""
+
+        def advance(ids: list[int]) -> torch.Tensor:
+            stage = "vision_language" if cursor.forward_passes == 0 else "generation"
+            state = proprio if self.model.layout.proprio_id in ids else None
+            if timer is None:
+                return self.extend(stream, ids, state=state)[:, -1]
+            with timer.stage(stage):
+                return self.extend(stream, ids, state=state)[:, -1]
+
+        cursor = StreamCursor(advance, self.model.reasoning_logits)
+        return cursor
+
+    def build_prefix(self, episode: EpisodeState, instruction: str) -> tuple[Span, int]:
+        """Compute the episode segment once, generating its PLAN unless a given PLAN replaces it.
+
+        Returns the generated PLAN span and the forward passes it took.
+        """
+        layout = self.model.layout
+        episode.instruction, episode.plan_text, episode.plan_ids = instruction, None, None
+        episode.prefix = Stream()
+        cursor = self.cursor(episode.prefix, None)
+        cursor.write(layout.episode_prefix(instruction).ids)
+        plan = Span([], truncated=False)
+        if self.use_plan:
+            cursor.write([layout.plan_start_id])
+            episode.plan_text = self.intervention.plan_text
+            if episode.plan_text is None:
+                plan = greedy_span(cursor, layout.plan_end_id, self.config.max_plan_tokens)
+                episode.plan_ids = plan.ids
+                episode.plan_text = layout.tokenizer.decode(plan.ids)
+            else:
+                episode.plan_ids = layout.text(episode.plan_text).ids
+                cursor.write(episode.plan_ids)
+            cursor.write([layout.plan_end_id] + layout.newline.ids)
+        cursor.flush()
+        return plan, cursor.forward_passes
+
+    def decode_think(self, cursor: StreamCursor, plan_text: str | None) -> Span:
+        layout = self.model.layout
+        if not self.config.constrained_think:
+            return greedy_span(cursor, layout.think_end_id, self.config.max_think_tokens)
+        try:
+            steps = len(parse_plan(plan_text)) if plan_text else None
+        except ReasoningFormatError:
+            steps = None
+        return self.think_decoder.decode(cursor, steps)
 
     def malformed(self, plan: str | None, think: str | None) -> bool:
         try:
-            steps = len(parse_plan(plan)) if plan is not None else None
+            steps = len(parse_plan(plan)) if plan else None
             if think is not None:
                 parse_think(think, steps)
         except ReasoningFormatError:
             return True
         return False
 
-    def prefill(self, ids: list[int], images, state):
-        device = self.model.reasoning_embeddings.device
+    def extend(self, stream: Stream, ids: list[int], images=None, state=None) -> torch.Tensor:
+        """Append ``ids`` (with the images of their `<|image_pad|>` tokens) to ``stream``: (1, L, H).
+
+        Rotary positions of the appended tokens are those of the same tokens in the whole sequence:
+        Qwen3.5's positions continue from the stream's next free position, images included.
+        """
+        device = self.device
         pixel_values, grid = (None, None) if images is None else (images[0].to(device), images[1].to(device))
         inputs = StreamInputs(
             input_ids=torch.tensor([ids], device=device),
             attention_mask=None,
             pixel_values=pixel_values,
             image_grid_thw=grid,
-            state=None if state is None else state.to(device),
+            state=state,
         )
-        positions = self.model.position_ids(inputs)
-        hidden, cache = self.model.hidden_states(inputs, position_ids=positions, use_cache=True)
-        return hidden, cache, int(positions.max()) + 1
-
-    def greedy(self, prompt, images, state, end_id: int, cap: int, then: list[int] | None = None):
-        """Greedy decoding until ``end_id`` or ``cap`` tokens.
-
-        Returns the generated ids (without the end token), whether the cap cut the span, and, when
-        ``then`` is given, the hidden state after feeding ``then`` (the closing token, appended on
-        truncation too so the stream stays well formed, and what follows it) in one pass.
-        """
-        hidden, cache, next_position = self.prefill(prompt, images, state)
-        generated: list[int] = []
-        device = hidden.device
-        while True:
-            token = int(self.model.reasoning_logits(hidden[:, -1]).argmax(-1))
-            if token == end_id or len(generated) == cap:
-                break
-            generated.append(token)
-            hidden, cache, next_position = self._feed([token], cache, next_position, device)
-        truncated = token != end_id
-        if then is None:
-            return generated, truncated, None
-        hidden, _, _ = self._feed(then, cache, next_position, device)
-        return generated, truncated, hidden[:, -1]
-
-    def _feed(self, ids: list[int], cache, next_position: int, device):
-        """Append ``ids`` to the cache one token at a time.
-
-        Qwen3.5's Gated DeltaNet layers continue their recurrent state only for single-token steps; a
-        multi-token call with a cache starts the state afresh, which would silently drop the prefix.
-        """
-        for token in ids:
-            positions = torch.full((3, 1, 1), next_position, device=device)
-            inputs = StreamInputs(torch.tensor([[token]], device=device), None, None, None, None)
-            hidden, cache = self.model.hidden_states(
-                inputs, position_ids=positions, past_key_values=cache, use_cache=True
-            )
-            next_position += 1
-        return hidden, cache, next_position
+        positions = self.model.position_ids(inputs) + stream.next_position
+        hidden, stream.cache = self.model.hidden_states(
+            inputs, position_ids=positions, past_key_values=stream.cache, use_cache=True
+        )
+        stream.next_position = int(positions.max()) + 1
+        return hidden

@@ -82,11 +82,17 @@ class PromptLayout:
 
     def frame_segment(self, num_steps: int, views: list[str]) -> TokenSegment:
         segment = TokenSegment([], [])
-        image = [self.vision_start_id] + [self.image_id] * self.image_tokens_per_frame + [self.vision_end_id]
         for step in range(1, num_steps + 1):
-            for view in views:
-                segment = segment + self.text(f"[{VIEW_MARKER_NAMES[view]} frame {step}]")
-                segment = segment + TokenSegment(list(image), [False] * len(image))
+            segment = segment + self.frame_step(step, views)
+        return segment
+
+    def frame_step(self, step: int, views: list[str]) -> TokenSegment:
+        """The frames of history slot ``step`` (1-based), each view behind its marker."""
+        image = [self.vision_start_id] + [self.image_id] * self.image_tokens_per_frame + [self.vision_end_id]
+        segment = TokenSegment([], [])
+        for view in views:
+            segment = segment + self.text(f"[{VIEW_MARKER_NAMES[view]} frame {step}]")
+            segment = segment + TokenSegment(list(image), [False] * len(image))
         return segment
 
     def chunk_prefix(self) -> TokenSegment:

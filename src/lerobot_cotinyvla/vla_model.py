@@ -11,6 +11,7 @@ from transformers.cache_utils import Cache
 
 from .backbone import build_backbone
 from .configuration_cotinyvla import CoTinyVLAConfig
+from .hybrid_cache import enable_multi_token_continuation
 from .prompt_layout import PromptLayout
 from .reasoning import REASONING_SPECIAL_TOKENS
 
@@ -52,6 +53,7 @@ class CoTinyVLAModel(nn.Module):
                 architecture=config.backbone_architecture,
                 dtype=dtype,
             )
+        enable_multi_token_continuation(self.backbone)
         text_config = self.backbone.config.text_config
         hidden = text_config.hidden_size
         tokenizer = self.processor.tokenizer
