@@ -177,6 +177,20 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--api-key-env", default="COTINYVLA_TEACHER_API_KEY")
     parser.set_defaults(run=_paraphrase)
 
+    parser = subcommands.add_parser(
+        "bench", help="closed-loop latency against the straightforward path; forward profile"
+    )
+    parser.add_argument("--model", choices=("tiny", "full"), default="tiny", help="full: Qwen3.5-0.8B, random weights")
+    parser.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--what", nargs="+", choices=("loop", "profile"), default=["loop", "profile"])
+    parser.add_argument("--chunks", type=int, default=4, help="chunks per episode (the first is the initial one)")
+    parser.add_argument("--backbone", help="processor/tokenizer folder (default: a tiny one written to a temp dir)")
+    parser.add_argument("--threads", type=int, help="torch CPU threads")
+    parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--name", help="result file name (default MODEL_DTYPE_DEVICE)")
+    parser.set_defaults(run=_bench)
+
     parser = subcommands.add_parser("quickstart", help="the main job offline on CPU: backbone, demos, labels, train")
     parser.add_argument("--output", default="outputs/quickstart")
     parser.add_argument("--tasks", type=int, default=2, help="libero_spatial tasks to record")
@@ -185,6 +199,32 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--steps", type=int, default=200, help="training steps")
     parser.add_argument("--batch-size", type=int, default=2)
     parser.set_defaults(run=_quickstart)
+
+
+def _bench(args: argparse.Namespace) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from .benchmarking import bench_policy, closed_loop_benchmark, environment, forward_profile, write_report
+    from .tiny_backbone import write_tiny_backbone
+
+    backbone = args.backbone or str(write_tiny_backbone(Path(tempfile.mkdtemp()) / "tiny-qwen3.5"))
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    report = {"model": args.model, "dtype": args.dtype, "environment": environment()}
+    if "loop" in args.what:
+        policy = bench_policy(args.model, args.dtype, args.device, backbone)
+        report["closed_loop"] = closed_loop_benchmark(policy, chunks=args.chunks)
+    if "profile" in args.what:
+        report["forward_profile"] = forward_profile(
+            lambda **kw: bench_policy(args.model, args.dtype, args.device, backbone, **kw)
+        )
+    name = args.name or f"{args.model}_{args.dtype}_{args.device}"
+    for path in write_report(report, Path(args.out), name):
+        print(path)
+    print(Path(args.out, f"{name}.md").read_text())
 
 
 def main(argv: list[str] | None = None) -> None:

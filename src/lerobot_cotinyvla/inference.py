@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import defaultdict, deque
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 import torch
@@ -34,7 +34,7 @@ from .vla_model import CoTinyVLAModel, StreamInputs
 
 logger = logging.getLogger(__name__)
 
-STAGES = ("preprocessing", "plan", "frames", "vision_language", "generation", "projector", "action_head")
+STAGES = ("preprocessing", "plan", "vision_language", "generation", "projector", "action_head")
 
 
 @dataclass
@@ -42,9 +42,10 @@ class ChunkRecord:
     """What the policy produced for one chunk, and what it cost, for logs and reports.
 
     ``stage_seconds``: host-side preparation ("preprocessing"), the episode prefix with its PLAN
-    ("plan", first chunk only), frame pairs fed when the chunk was due ("frames"), the forward pass of
+    ("plan", first chunk only), the forward pass of the frames that arrived with this observation and
     the chunk segment ("vision_language", which contains the "projector"), THINK decoding
-    ("generation") and the "action_head". ``streamed_frame_seconds`` is the frame ingestion done in the
+    ("generation") and the "action_head". ``forward_passes`` counts the passes made when the chunk
+    was due (PLAN included on the first chunk). ``streamed_frame_seconds`` is the frame ingestion done in the
     steps before the chunk was due, while the previous chunk executed.
     """
 
@@ -187,24 +188,27 @@ class ClosedLoopEngine:
     def frame_at(self, episode: EpisodeState, step: int) -> Frame:
         return episode.frames[len(episode.frames) - 1 - (episode.step - step)]
 
-    def feed_arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> None:
-        """Feed the window's frame pairs that have arrived and are not yet in its stream, in one pass."""
+    def arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> tuple[list[int], tuple | None]:
+        """Ids and images of the window's frame pairs that have arrived and are not yet in its stream."""
         steps = self.window_steps_of(window.due_step)
         arrived = [i for i in range(window.frames_fed, len(steps)) if steps[i] <= episode.step]
         if not arrived:
-            return
-        frames = [self.frame_at(episode, steps[i]) for i in arrived]
-        self.feed_frames(window.stream, frames, first_index=arrived[0] + 1)
+            return [], None
         window.frames_fed = arrived[-1] + 1
+        return self.frame_tokens([self.frame_at(episode, steps[i]) for i in arrived], first_index=arrived[0] + 1)
 
-    def feed_frames(self, stream: Stream, frames: list[Frame], first_index: int) -> None:
-        layout = self.model.layout
+    def feed_arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> None:
+        ids, images = self.arrived_frames(episode, window)
+        if ids:
+            self.extend(window.stream, ids, images=images)
+
+    def frame_tokens(self, frames: list[Frame], first_index: int) -> tuple[list[int], tuple]:
+        """Ids of history slots ``first_index``... with their images (patches, grids)."""
         ids = []
         for index in range(first_index, first_index + len(frames)):
-            ids += layout.frame_step(index, self.config.view_names).ids
+            ids += self.model.layout.frame_step(index, self.config.view_names).ids
         pixel_values = torch.cat([patches.flatten(0, 1) for patches, _ in frames])
-        image_grid_thw = torch.cat([grid for _, grid in frames])
-        self.extend(stream, ids, images=(pixel_values, image_grid_thw))
+        return ids, (pixel_values, torch.cat([grid for _, grid in frames]))
 
     # Actions ---------------------------------------------------------------------------------------
 
@@ -243,21 +247,20 @@ class ClosedLoopEngine:
             episode.next_window = None
             if window is None or window.due_step != episode.step or not self.intervention.streams_frames:
                 window = PendingWindow(episode.step, episode.prefix.copy())
-            history = [self.frame_at(episode, step) for step in self.window_steps_of(episode.step)]
+            if self.intervention.streams_frames:
+                frame_ids, images = self.arrived_frames(episode, window)
+            else:
+                history = [self.frame_at(episode, step) for step in self.window_steps_of(episode.step)]
+                frame_ids, images = self.frame_tokens(self.intervention.history(history), first_index=1)
             proprio = state[env_index : env_index + 1].to(self.device)
             chunk_ids = layout.chunk_prefix().ids + (
                 layout.think_span(None, target=False).ids if self.use_think else layout.query().ids
             )
 
-        with timer.stage("frames"):
-            if self.intervention.streams_frames:
-                self.feed_arrived_frames(episode, window)
-            else:
-                self.feed_frames(window.stream, self.intervention.history(history), first_index=1)
-
         with self.timed_module(self.model.proprio_projector, timer, "projector"):
-            cursor = self.cursor(window.stream, proprio, timer)
-            cursor.write(chunk_ids)
+            # The frames that arrived with this observation go in the chunk segment's forward pass.
+            cursor = self.cursor(window.stream, proprio, timer, images)
+            cursor.write(frame_ids + chunk_ids)
             think = None
             if self.use_think:
                 think = self.decode_think(cursor, episode.plan_text)
@@ -311,16 +314,17 @@ class ClosedLoopEngine:
             for hook in hooks:
                 hook.remove()
 
-    def cursor(self, stream: Stream, proprio: torch.Tensor | None, timer: StageTimer | None = None) -> StreamCursor:
-        """A cursor on ``stream``; its first pass is the chunk segment's forward, the others generation."""
+    def cursor(
+        self, stream: Stream, proprio: torch.Tensor | None, timer: StageTimer | None = None, images=None
+    ) -> StreamCursor:
+        """A cursor on ``stream``. Its first pass (the chunk segment's forward) carries ``images``; the
+        passes after it are generation."""
 
         def advance(ids: list[int]) -> torch.Tensor:
-            stage = "vision_language" if cursor.forward_passes == 0 else "generation"
+            first = cursor.forward_passes == 0
             state = proprio if self.model.layout.proprio_id in ids else None
-            if timer is None:
-                return self.extend(stream, ids, state=state)[:, -1]
-            with timer.stage(stage):
-                return self.extend(stream, ids, state=state)[:, -1]
+            with timer.stage("vision_language" if first else "generation") if timer else nullcontext():
+                return self.extend(stream, ids, images=images if first else None, state=state)[:, -1]
 
         cursor = StreamCursor(advance, self.model.reasoning_logits)
         return cursor

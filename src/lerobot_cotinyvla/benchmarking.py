@@ -1,0 +1,338 @@
+"""Closed-loop and forward-pass benchmarks (`cotinyvla bench`); results go to `benchmarks/`.
+
+The closed-loop benchmark runs one simulated episode of synthetic observations through our engine
+and through the straightforward path the paper describes, on the same model in the same process:
+when a chunk is due, that path re-encodes the whole sequence (episode segment with the cached PLAN
+text, all frames, proprio) and then decodes every reasoning token one cached step at a time, which is
+what greedy `generate` does. Our engine run without the THINK schema must give the same tokens and
+actions; with the schema it decodes far fewer steps.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from .modeling_cotinyvla import CoTinyVLAPolicy
+from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
+from .vla_model import StreamInputs
+
+# The paper's forward-pass profile: (third-person frames, wrist frames).
+INPUT_CONFIGURATIONS = {
+    "8+8": ("both", 8),
+    "4+4": ("both", 4),
+    "8+0": ("third", 8),
+    "0+8": ("wrist", 8),
+    "1+1": ("both", 1),
+}
+
+
+class StraightforwardLoop:
+    """The paper's closed loop: full re-encode when a chunk is due, one decode step per token."""
+
+    def __init__(self, policy: CoTinyVLAPolicy):
+        self.model, self.config = policy.model, policy.config
+        self.layout = self.model.layout
+        self.engine = policy.engine  # used only for its window arithmetic
+        self.frames: deque = deque(maxlen=policy.engine.window_steps)
+        self.plan_ids: list[int] | None = None
+        self.actions: deque = deque()
+        self.step = -1
+        self.records: list[dict] = []
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        frame = (batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0])
+        self.step += 1
+        self.frames.extend([frame] * (self.frames.maxlen if not self.frames else 1))
+        if not self.actions:
+            self.actions.extend(self.chunk(batch["task"][0], batch["observation.state"])[: self.config.n_action_steps])
+        return self.actions.popleft()
+
+    def decode(self, ids: list[int], images, state, end_id: int, cap: int) -> tuple[list[int], object, int, int]:
+        """Prefill ``ids`` then greedy one token per step: generated ids, cache, next position, passes."""
+        inputs = StreamInputs(torch.tensor([ids], device=state.device), None, *images, state)
+        positions = self.model.position_ids(inputs)
+        hidden, cache = self.model.hidden_states(inputs, position_ids=positions, use_cache=True)
+        position, passes, generated = int(positions.max()) + 1, 1, []
+        while len(generated) < cap:
+            token = int(self.model.reasoning_logits(hidden[:, -1]).argmax(-1))
+            if token == end_id:
+                break
+            generated.append(token)
+            hidden, cache, position = self.one_token(token, cache, position)
+            passes += 1
+        return generated, cache, position, passes
+
+    def one_token(self, token: int, cache, position: int):
+        device = self.model.reasoning_embeddings.device
+        inputs = StreamInputs(torch.tensor([[token]], device=device), None, None, None, None)
+        positions = torch.full((3, 1, 1), position, device=device)
+        hidden, cache = self.model.hidden_states(inputs, position_ids=positions, past_key_values=cache, use_cache=True)
+        return hidden, cache, position + 1
+
+    def chunk(self, instruction: str, state: torch.Tensor) -> torch.Tensor:
+        layout, config = self.layout, self.config
+        started = time.perf_counter()
+        episode = layout.episode_prefix(instruction).ids
+        passes = 0
+        if config.use_plan:
+            episode = episode + [layout.plan_start_id]
+            if self.plan_ids is None:
+                self.plan_ids, _, _, passes = self.decode(
+                    episode, (None, None), state, layout.plan_end_id, config.max_plan_tokens
+                )
+            episode = episode + self.plan_ids + [layout.plan_end_id] + layout.newline.ids
+        window = [self.frames[len(self.frames) - 1 - (self.step - s)] for s in self.engine.window_steps_of(self.step)]
+        images = (torch.cat([p.flatten(0, 1) for p, _ in window]), torch.cat([g for _, g in window]))
+        ids = episode + layout.frame_segment(len(window), config.view_names).ids + layout.chunk_prefix().ids
+        think = None
+        if config.use_think:
+            think, cache, position, think_passes = self.decode(
+                ids + [layout.think_start_id], images, state, layout.think_end_id, config.max_think_tokens
+            )
+            passes += think_passes
+            for token in (layout.think_end_id, layout.query_id):
+                hidden, cache, position = self.one_token(token, cache, position)
+                passes += 1
+        else:
+            query = torch.tensor([ids + [layout.query_id]], device=state.device)
+            hidden, _ = self.model.hidden_states(StreamInputs(query, None, *images, state))
+            passes += 1
+        actions = self.model.action_chunk(hidden[:, -1])[0]
+        self.records.append({"think_ids": think, "forward_passes": passes, "seconds": time.perf_counter() - started})
+        return actions
+
+
+@dataclass
+class LoopResult:
+    name: str
+    initial_chunk_s: float
+    steady_chunk_median_s: float
+    steady_chunk_p95_s: float
+    seconds_per_8_steps: float
+    forward_passes_per_steady_chunk: float
+    think_tokens_per_steady_chunk: float
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+def run_loop(name: str, select_action, batches: list[dict], chunk_steps: int) -> tuple[LoopResult, list, list[float]]:
+    """Run the episode; the latency of every call, and of the calls where a chunk was due."""
+    actions, seconds = [], []
+    for batch in batches:
+        started = time.perf_counter()
+        actions.append(select_action(batch))
+        seconds.append(time.perf_counter() - started)
+    due = seconds[::chunk_steps]
+    steady = due[1:]
+    result = LoopResult(
+        name=name,
+        initial_chunk_s=due[0],
+        steady_chunk_median_s=statistics.median(steady),
+        steady_chunk_p95_s=percentile(steady, 0.95),
+        seconds_per_8_steps=sum(seconds[chunk_steps:]) / (len(seconds) - chunk_steps) * 8,
+        forward_passes_per_steady_chunk=0.0,
+        think_tokens_per_steady_chunk=0.0,
+    )
+    return result, actions, seconds
+
+
+def synthetic_batches(policy: CoTinyVLAPolicy, steps: int, seed: int = 0) -> list[dict]:
+    config = policy.config
+    stats = {
+        "observation.state": {"mean": torch.zeros(config.state_dim), "std": torch.ones(config.state_dim)},
+        "action": {"min": -torch.ones(config.action_dim), "max": torch.ones(config.action_dim)},
+    }
+    preprocessor, _ = make_cotinyvla_pre_post_processors(config, stats)
+    generator = torch.Generator().manual_seed(seed)
+    size = config.image_size
+    batches = []
+    for _ in range(steps):
+        observation = {key: torch.rand(1, 3, size, size, generator=generator) for key in config.camera_keys}
+        observation["observation.state"] = torch.randn(1, config.state_dim, generator=generator)
+        observation["task"] = ["pick up the black bowl next to the ramekin and place it on the plate"]
+        batches.append(preprocessor(observation))
+    return batches
+
+
+def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
+    """Our engine (with and without the THINK schema) against the straightforward loop, same run."""
+    config = policy.config
+    steps = chunks * config.n_action_steps
+    batches = synthetic_batches(policy, steps + 1)[:steps]
+    results, outputs = {}, {}
+    with torch.no_grad():
+        straightforward = StraightforwardLoop(policy)
+        results["straightforward"], outputs["straightforward"], _ = run_loop(
+            "straightforward", straightforward.select_action, batches, config.n_action_steps
+        )
+        steady = straightforward.records[1:]
+        results["straightforward"].forward_passes_per_steady_chunk = statistics.mean(
+            r["forward_passes"] for r in steady
+        )
+        results["straightforward"].think_tokens_per_steady_chunk = statistics.mean(
+            len(r["think_ids"] or []) for r in steady
+        )
+        reference_thinks = [r["think_ids"] for r in straightforward.records]
+        for name, constrained in (("engine", False), ("engine_schema", True)):
+            policy.config.constrained_think = constrained
+            policy.reset()
+            results[name], outputs[name], _ = run_loop(
+                name, lambda b: policy.select_action(b)[0], batches, config.n_action_steps
+            )
+            records = policy.chunk_records[0]
+            results[name].forward_passes_per_steady_chunk = statistics.mean(r.forward_passes for r in records[1:])
+            results[name].think_tokens_per_steady_chunk = statistics.mean(len(r.think_ids or []) for r in records[1:])
+            if not constrained:
+                same_tokens = [r.think_ids for r in records] == reference_thinks
+                action_gap = float((torch.stack(outputs[name]) - torch.stack(outputs["straightforward"])).abs().max())
+    base = results["straightforward"]
+    ratios = {
+        name: {
+            "steady_chunk_latency_x": base.steady_chunk_median_s / r.steady_chunk_median_s,
+            "steady_chunk_p95_x": base.steady_chunk_p95_s / r.steady_chunk_p95_s,
+            "initial_chunk_latency_x": base.initial_chunk_s / r.initial_chunk_s,
+            "compute_per_8_steps_x": base.seconds_per_8_steps / r.seconds_per_8_steps,
+            "forward_passes_fraction": r.forward_passes_per_steady_chunk / base.forward_passes_per_steady_chunk,
+        }
+        for name, r in results.items()
+        if name != "straightforward"
+    }
+    return {
+        "results": {name: asdict(r) for name, r in results.items()},
+        "speedup_over_straightforward": ratios,
+        "engine_equals_straightforward": {"same_think_tokens": same_tokens, "max_action_difference": action_gap},
+    }
+
+
+def forward_profile(make_policy, repeats: int = 3) -> list[dict]:
+    """One training-stream forward pass per input configuration: tokens, milliseconds, peak memory."""
+    rows = []
+    for label, (views, frames) in INPUT_CONFIGURATIONS.items():
+        policy = make_policy(views=views, frames_per_view=frames)
+        batch = synthetic_batches(policy, 1)[0]
+        engine, layout = policy.engine, policy.model.layout
+        ids = layout.episode_prefix(batch["task"][0]).ids + layout.frame_segment(frames, policy.config.view_names).ids
+        ids += layout.chunk_prefix().ids + layout.query().ids
+        window = [(batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0])] * frames
+        inputs = StreamInputs(
+            torch.tensor([ids], device=engine.device),
+            None,
+            torch.cat([p.flatten(0, 1) for p, _ in window]).to(engine.device),
+            torch.cat([g for _, g in window]).to(engine.device),
+            batch["observation.state"].to(engine.device),
+        )
+        timings = []
+        with torch.no_grad():
+            for _ in range(repeats + 1):
+                if engine.device.type == "cuda":
+                    torch.cuda.synchronize()
+                    torch.cuda.reset_peak_memory_stats()
+                started = time.perf_counter()
+                policy.model.hidden_states(inputs)
+                if engine.device.type == "cuda":
+                    torch.cuda.synchronize()
+                timings.append(time.perf_counter() - started)
+        peak = torch.cuda.max_memory_allocated() / 2**30 if engine.device.type == "cuda" else None
+        rows.append(
+            {"input": label, "tokens": len(ids), "forward_ms": 1000 * statistics.median(timings[1:]), "peak_gib": peak}
+        )
+    return rows
+
+
+def bench_policy(model: str, dtype: str, device: str, backbone: str, **overrides) -> CoTinyVLAPolicy:
+    """A policy with random weights: the tiny backbone, or the full-size Qwen3.5-0.8B architecture."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from .configuration_cotinyvla import CoTinyVLAConfig
+
+    fields = dict(
+        backbone=backbone,
+        backbone_architecture="qwen3.5-0.8b" if model == "full" else None,
+        load_backbone_weights=False,
+        dtype=dtype,
+        device=device,
+        push_to_hub=False,
+        input_features={
+            "observation.images.image": PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
+            "observation.images.image2": PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
+            "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+        max_plan_tokens=16,
+        max_think_tokens=26,  # the paper's ~26 reasoning tokens per chunk
+        max_think_slot_tokens=5,  # random weights run every slot to its cap: about the paper's slot lengths
+    )
+    fields.update(overrides)
+    torch.manual_seed(0)
+    return CoTinyVLAPolicy(CoTinyVLAConfig(**fields)).to(device).eval()
+
+
+def environment() -> dict:
+    return {
+        "torch": torch.__version__,
+        "device": torch.cuda.get_device_name() if torch.cuda.is_available() else platform.processor() or "cpu",
+        "threads": torch.get_num_threads(),
+    }
+
+
+def table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return [" | ".join(["", *header, ""]).strip(), "|" + "---|" * len(header)] + [
+        " | ".join(["", *row, ""]).strip() for row in rows
+    ]
+
+
+def markdown(report: dict) -> str:
+    lines = [f"# Benchmark: {report['model']} ({report['dtype']}, {report['environment']['device']})", ""]
+    loop = report.get("closed_loop")
+    if loop:
+        lines += table(
+            ["path", "initial chunk s", "steady chunk median s", "p95 s", "s per 8 steps", "passes / chunk", "THINK"],
+            [
+                [r["name"]]
+                + [f"{r[k]:.3f}" for k in ("initial_chunk_s", "steady_chunk_median_s", "steady_chunk_p95_s")]
+                + [f"{r['seconds_per_8_steps']:.3f}", f"{r['forward_passes_per_steady_chunk']:.1f}"]
+                + [f"{r['think_tokens_per_steady_chunk']:.1f}"]
+                for r in loop["results"].values()
+            ],
+        )
+        lines += [""] + table(
+            ["path", "steady latency x", "p95 x", "initial x", "compute per 8 steps x", "passes (fraction)"],
+            [
+                [name] + [f"{x[k]:.1f}" for k in list(x)[:4]] + [f"{x['forward_passes_fraction']:.2f}"]
+                for name, x in loop["speedup_over_straightforward"].items()
+            ],
+        )
+        same = loop["engine_equals_straightforward"]
+        lines += [
+            "",
+            f"Engine without the schema vs straightforward: same THINK tokens {same['same_think_tokens']}, "
+            f"max action difference {same['max_action_difference']:.2e}.",
+        ]
+    profile = report.get("forward_profile")
+    if profile:
+        rows = [
+            [row["input"], str(row["tokens"]), f"{row['forward_ms']:.1f}"]
+            + ["n/a (CPU)" if row["peak_gib"] is None else f"{row['peak_gib']:.2f}"]
+            for row in profile
+        ]
+        lines += [""] + table(["input (third+wrist)", "tokens", "forward ms", "peak GiB"], rows)
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: dict, out_dir: Path, name: str) -> tuple[Path, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = out_dir / f"{name}.json", out_dir / f"{name}.md"
+    json_path.write_text(json.dumps(report, indent=2) + "\n")
+    md_path.write_text(markdown(report))
+    return json_path, md_path

@@ -1,0 +1,26 @@
+"""The benchmark's two paths compute the same thing, and its report is written."""
+
+import json
+
+from lerobot_cotinyvla.benchmarking import bench_policy, closed_loop_benchmark, write_report
+
+
+def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, tmp_path):
+    policy = bench_policy("tiny", "float32", "cpu", str(tiny_backbone), image_size=64)
+    loop = closed_loop_benchmark(policy, chunks=2)
+    assert loop["engine_equals_straightforward"]["same_think_tokens"]
+    assert loop["engine_equals_straightforward"]["max_action_difference"] < 1e-4
+    results = loop["results"]
+    assert (
+        results["straightforward"]["think_tokens_per_steady_chunk"]
+        == results["engine"]["think_tokens_per_steady_chunk"]
+    )
+    assert (
+        results["engine_schema"]["forward_passes_per_steady_chunk"]
+        < results["engine"]["forward_passes_per_steady_chunk"]
+    )
+    json_path, md_path = write_report(
+        {"model": "tiny", "dtype": "float32", "environment": {"device": "cpu"}, "closed_loop": loop}, tmp_path, "tiny"
+    )
+    assert json.loads(json_path.read_text())["closed_loop"]["results"].keys() == results.keys()
+    assert "| engine_schema |" in md_path.read_text()
