@@ -2,12 +2,13 @@
 
 import os
 
+import numpy as np
 import pytest
 
 from lerobot_cotinyvla.libero_sim import make_task_env
-from lerobot_cotinyvla.scripted_expert import PickPlaceExpert
+from lerobot_cotinyvla.scripted_expert import PickPlaceExpert, yaw_error
 
-pytestmark = pytest.mark.skipif(
+needs_libero = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
 )
 
@@ -17,7 +18,7 @@ def run_expert(suite: str, task_id: int, max_steps: int = 300) -> tuple[bool, in
     try:
         env.reset(seed=0)
         simulator = env._env.env
-        expert = PickPlaceExpert(*simulator.obj_of_interest[:2])
+        expert = PickPlaceExpert.for_env(simulator)
         for step in range(1, max_steps + 1):
             _, _, _, _, info = env.step(expert.act(simulator._get_observations()))
             if info.get("is_success"):
@@ -27,13 +28,22 @@ def run_expert(suite: str, task_id: int, max_steps: int = 300) -> tuple[bool, in
         env.close()
 
 
+@pytest.mark.parametrize("closing_angle", [0.8, 0.8 + np.pi, 0.8 - np.pi])
+def test_yaw_error_turns_the_finger_axis_either_way_round(closing_angle):
+    """A top-down gripper turned by yaw 0.3 closes its fingers along the line at 0.3 + pi/2."""
+    top_down_turned = np.array([np.cos(0.15), np.sin(0.15), 0.0, 0.0])  # xyzw of Rz(0.3) Rx(pi)
+    assert yaw_error(top_down_turned, closing_angle) == pytest.approx(0.8 - 0.3 - np.pi / 2)
+
+
+@needs_libero
 @pytest.mark.parametrize(("suite", "task_id"), [("libero_spatial", 0), ("libero_object", 0)])
 def test_expert_solves_a_pick_and_place_task(suite, task_id):
     success, steps = run_expert(suite, task_id)
     assert success, f"{suite}/{task_id} not solved in {steps} steps"
 
 
+@needs_libero
 @pytest.mark.slow
-@pytest.mark.parametrize("task_id", [1, 2, 3, 5, 7, 8, 9])
+@pytest.mark.parametrize("task_id", [1, 2, 3, 4, 5, 7, 8, 9])
 def test_expert_solves_the_other_spatial_tasks(task_id):
     assert run_expert("libero_spatial", task_id)[0]

@@ -161,8 +161,8 @@ def privileged_state(simulator, target: str | None) -> dict:
 def _record_episode(dataset, env, env_preprocessor, suite_name, task_id, seed, max_steps, keep_failures):
     raw, _ = env.reset(seed=seed)
     simulator = env._env.env  # robosuite env under LIBERO's wrapper: privileged object poses for the expert
-    object_name, target_name = simulator.obj_of_interest[:2]
-    expert = PickPlaceExpert(object_name, target_name)
+    expert = PickPlaceExpert.for_env(simulator)
+    target_name = expert.target_name
     target = target_name if f"{target_name}_pos" not in simulator._get_observations() else None
     success = False
     steps = 0

@@ -3,7 +3,8 @@
 It emits the same 7-dim actions a policy does (end-effector position/rotation deltas in [-1, 1] for
 robosuite's OSC_POSE controller, gripper -1 open / +1 closed) and walks through fixed phases: above
 the object, down, close, lift, above the target, down, open. The object and target are LIBERO's
-`obj_of_interest` of the task (the first is grasped, the second receives it).
+`obj_of_interest` of the task (the first is grasped, the second receives it). Bowls are gripped by the
+rim, from the +y side unless something (a drawer wall) leaves the open fingers no room there.
 """
 
 from __future__ import annotations
@@ -11,11 +12,17 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 GRIPPER_OPEN, GRIPPER_CLOSED = -1.0, 1.0
 # OSC_POSE maps an action of 1.0 to 5 cm per control step; a gain of 10 saturates beyond 10 cm of error.
 POSITION_GAIN = 10.0
+# OSC_POSE maps a rotation action of 1.0 to 0.5 rad per step; 2.0 saturates beyond half a radian of yaw error.
+YAW_GAIN = 2.0
+# The home pose's fingers close along y; a bowl gripped from another side turns them onto its radius.
+DEFAULT_RIM_ANGLE = np.pi / 2
+COLLISION_GEOMS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # robosuite/LIBERO put collision geoms in group 0
 
 
 class Phase(enum.IntEnum):
@@ -44,8 +51,9 @@ PHASE_DESCRIPTIONS = {
 @dataclass
 class ExpertSettings:
     hover_height: float = 0.12
-    # Bowls are taken by the rim (the fingers close along y), everything else in the middle.
-    bowl_rim_offset_y: float = 0.035
+    # Bowls are taken by the rim (the fingers close along the rim's radius), everything else in the middle.
+    bowl_rim_offset: float = 0.035
+    rim_room: float = 0.1  # free distance from the bowl's center the open fingers need on the gripped side
     bowl_grasp_height: float = 0.01
     object_grasp_height: float = 0.0
     carry_height: float = 0.25  # held object above the target while moving: clears basket rims
@@ -59,7 +67,13 @@ class ExpertSettings:
 class PickPlaceExpert:
     """Closed-loop phase machine over the object and target positions read from the simulator."""
 
-    def __init__(self, object_name: str, target_name: str, settings: ExpertSettings | None = None):
+    def __init__(
+        self,
+        object_name: str,
+        target_name: str,
+        settings: ExpertSettings | None = None,
+        rim_angle: float = DEFAULT_RIM_ANGLE,
+    ):
         self.object_name = object_name
         self.target_name = target_name
         self.settings = settings or ExpertSettings()
@@ -69,9 +83,17 @@ class PickPlaceExpert:
         s = self.settings
         is_bowl = "bowl" in object_name
         self.place_height = s.basket_drop_height if "basket" in target_name else s.place_height
-        self.grasp_offset = np.array(
-            [0.0, s.bowl_rim_offset_y, s.bowl_grasp_height] if is_bowl else [0.0, 0.0, s.object_grasp_height]
-        )
+        self.rim_angle = rim_angle
+        rim = s.bowl_rim_offset * np.array([np.cos(rim_angle), np.sin(rim_angle)])
+        self.grasp_offset = np.array([*rim, s.bowl_grasp_height] if is_bowl else [0.0, 0.0, s.object_grasp_height])
+
+    @classmethod
+    def for_env(cls, simulator, settings: ExpertSettings | None = None) -> PickPlaceExpert:
+        """The expert for the task of a LIBERO robosuite env (just reset), gripping a bowl from a side with room."""
+        settings = settings or ExpertSettings()
+        object_name, target_name = simulator.obj_of_interest[:2]
+        rim_angle = free_rim_angle(simulator, object_name, settings) if "bowl" in object_name else DEFAULT_RIM_ANGLE
+        return cls(object_name, target_name, settings, rim_angle)
 
     def goal(self, sim_obs: dict) -> np.ndarray | None:
         s = self.settings
@@ -105,6 +127,8 @@ class PickPlaceExpert:
             return action
         error = goal - eef
         action[:3] = np.clip(POSITION_GAIN * error, -1.0, 1.0)
+        if self.rim_angle != DEFAULT_RIM_ANGLE:
+            action[5] = np.clip(YAW_GAIN * yaw_error(sim_obs["robot0_eef_quat"], self.rim_angle), -1.0, 1.0)
         reached = np.linalg.norm(error) < self.settings.position_tolerance
         if self.phase is not Phase.DONE and (reached or self.steps_in_phase >= self.settings.phase_step_limit):
             self.advance()
@@ -114,3 +138,31 @@ class PickPlaceExpert:
         self.phase = Phase(self.phase + 1)
         self.steps_in_phase = 0
         self.phase_start_eef = None
+
+
+def free_rim_angle(simulator, object_name: str, settings: ExpertSettings, directions: int = 24) -> float:
+    """The side (angle about z) to grip a bowl's rim from: +y if the fingers have room there, else the roomiest.
+
+    Room is how far horizontal rays from the bowl's center, at the fingers' heights, travel before hitting
+    a collision geom other than the bowl's own.
+    """
+    model, data = simulator.sim.model._model, simulator.sim.data._data
+    bowl = model.body(f"{object_name}_main").id
+    starts = data.xpos[bowl] + np.outer(settings.bowl_grasp_height + np.array([0.0, 0.02, 0.04]), [0, 0, 1])
+    hit = np.zeros(1, dtype=np.int32)
+
+    def room(angle: float) -> float:
+        direction = np.array([np.cos(angle), np.sin(angle), 0.0])
+        distances = [mujoco.mj_ray(model, data, start, direction, COLLISION_GEOMS, 1, bowl, hit) for start in starts]
+        return min((d if d >= 0 else np.inf) for d in distances)
+
+    if room(DEFAULT_RIM_ANGLE) >= settings.rim_room:
+        return DEFAULT_RIM_ANGLE
+    return max(np.linspace(-np.pi, np.pi, directions, endpoint=False), key=room)
+
+
+def yaw_error(eef_quat: np.ndarray, closing_angle: float) -> float:
+    """Yaw (rad, in [-pi/2, pi/2)) that turns the fingers' closing axis (the eef y axis) onto `closing_angle`."""
+    x, y, z, w = eef_quat  # robosuite quaternions are xyzw
+    axis = np.arctan2(1 - 2 * (x * x + z * z), 2 * (x * y - w * z))
+    return float((closing_angle - axis + np.pi / 2) % np.pi - np.pi / 2)
