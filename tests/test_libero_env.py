@@ -87,6 +87,7 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
         "--env.observation_width=96",
         "--eval.n_episodes=1",
         "--eval.batch_size=1",
+        "--policy.test_time_intervention=occlude_wrist",  # intervention fields reach the policy from the CLI
         f"--output_dir={tmp_path / 'eval'}",
     ]
     result = subprocess.run(

@@ -129,10 +129,12 @@ def percentile(values: list[float], q: float) -> float:
 def run_loop(name: str, select_action, batches: list[dict], chunk_steps: int) -> tuple[LoopResult, list, list[float]]:
     """Run the episode; the latency of every call, and of the calls where a chunk was due."""
     actions, seconds = [], []
-    for batch in batches:
+    for step, batch in enumerate(batches):
         started = time.perf_counter()
         actions.append(select_action(batch))
         seconds.append(time.perf_counter() - started)
+        if step % chunk_steps == 0:
+            print(f"{name}: chunk {step // chunk_steps + 1} took {seconds[-1]:.2f} s when due", flush=True)
     due = seconds[::chunk_steps]
     steady = due[1:]
     result = LoopResult(

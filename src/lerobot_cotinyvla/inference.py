@@ -79,7 +79,7 @@ class PendingWindow:
     """The stream of the chunk due at ``due_step``: the prefix plus the frame pairs fed so far."""
 
     due_step: int
-    stream: Stream
+    stream: Stream | None = None  # a copy of the episode prefix, made on the first step it is fed
     frames_fed: int = 0
 
 
@@ -89,7 +89,8 @@ class EpisodeState:
 
     frames: deque[Frame]  # one per environment step, newest last
     step: int = -1  # the newest observed environment step
-    instruction: str | None = None
+    task: str | None = None  # the task string the prefix was built for
+    instruction: str | None = None  # the instruction in the stream (the task, or its intervention)
     prefix: Stream | None = None  # episode segment with its PLAN
     plan_ids: list[int] | None = None
     plan_text: str | None = None
@@ -158,9 +159,12 @@ class ClosedLoopEngine:
                 episode.frames.extend([frame] * self.window_steps)  # before the episode: its first frame
             else:
                 episode.frames.append(frame)
-            if episode.next_window is not None and episode.next_window.due_step > episode.step:
+            window = episode.next_window
+            if window is not None and window.due_step > episode.step:
                 started = time.perf_counter()
-                self.feed_arrived_frames(episode, episode.next_window)
+                if window.stream is None:
+                    window.stream = episode.prefix.copy()
+                self.feed_arrived_frames(episode, window)
                 episode.streamed_frame_seconds += time.perf_counter() - started
 
     def occluded(self, frame: Frame) -> Frame:
@@ -219,9 +223,8 @@ class ClosedLoopEngine:
             if not episode.actions:
                 chunk = self.chunk(env_index, batch, state)[: self.config.n_action_steps]
                 episode.actions.extend(chunk)
-                if episode.prefix is not None and self.intervention.streams_frames:
-                    due = episode.step + len(chunk)
-                    episode.next_window = PendingWindow(due, episode.prefix.copy())
+                if self.intervention.streams_frames:  # its stream opens on the next observation
+                    episode.next_window = PendingWindow(due_step=episode.step + len(chunk))
             actions.append(episode.actions.popleft())
         return torch.stack(actions)
 
@@ -237,15 +240,15 @@ class ClosedLoopEngine:
         generated, forward_passes, truncated = 0, 0, False
 
         with timer.stage("plan"):
-            instruction = self.intervention.instruction(batch["task"][env_index])
-            if episode.prefix is None or instruction != episode.instruction:
-                plan, forward_passes = self.build_prefix(episode, instruction)
+            task = batch["task"][env_index]
+            if episode.prefix is None or task != episode.task:
+                plan, forward_passes = self.build_prefix(episode, task)
                 generated, truncated = len(plan.ids), plan.truncated
 
         with timer.stage("preprocessing"):
             window = episode.next_window
             episode.next_window = None
-            if window is None or window.due_step != episode.step or not self.intervention.streams_frames:
+            if window is None or window.stream is None or window.due_step != episode.step:
                 window = PendingWindow(episode.step, episode.prefix.copy())
             if self.intervention.streams_frames:
                 frame_ids, images = self.arrived_frames(episode, window)
@@ -329,13 +332,14 @@ class ClosedLoopEngine:
         cursor = StreamCursor(advance, self.model.reasoning_logits)
         return cursor
 
-    def build_prefix(self, episode: EpisodeState, instruction: str) -> tuple[Span, int]:
+    def build_prefix(self, episode: EpisodeState, task: str) -> tuple[Span, int]:
         """Compute the episode segment once, generating its PLAN unless a given PLAN replaces it.
 
         Returns the generated PLAN span and the forward passes it took.
         """
         layout = self.model.layout
-        episode.instruction, episode.plan_text, episode.plan_ids = instruction, None, None
+        instruction = self.intervention.instruction(task)
+        episode.task, episode.instruction, episode.plan_text, episode.plan_ids = task, instruction, None, None
         episode.prefix = Stream()
         cursor = self.cursor(episode.prefix, None)
         cursor.write(layout.episode_prefix(instruction).ids)
