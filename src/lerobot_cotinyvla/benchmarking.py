@@ -121,6 +121,15 @@ class LoopResult:
     think_tokens_per_steady_chunk: float
 
 
+def common_prefix(a: list[int], b: list[int]) -> int:
+    length = 0
+    for x, y in zip(a, b, strict=False):
+        if x != y:
+            break
+        length += 1
+    return length
+
+
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
@@ -172,7 +181,7 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     config = policy.config
     steps = chunks * config.n_action_steps
     batches = synthetic_batches(policy, steps + 1)[:steps]
-    results, outputs = {}, {}
+    results, outputs, stages = {}, {}, {}
     with torch.no_grad():
         straightforward = StraightforwardLoop(policy)
         results["straightforward"], outputs["straightforward"], _ = run_loop(
@@ -195,9 +204,22 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
             records = policy.chunk_records[0]
             results[name].forward_passes_per_steady_chunk = statistics.mean(r.forward_passes for r in records[1:])
             results[name].think_tokens_per_steady_chunk = statistics.mean(len(r.think_ids or []) for r in records[1:])
+            stages[name] = {
+                k: statistics.median(r.stage_seconds[k] for r in records[1:]) for k in records[1].stage_seconds
+            }
+            stages[name]["streamed_frames_per_chunk"] = statistics.median(r.streamed_frame_seconds for r in records[1:])
             if not constrained:
-                same_tokens = [r.think_ids for r in records] == reference_thinks
-                action_gap = float((torch.stack(outputs[name]) - torch.stack(outputs["straightforward"])).abs().max())
+                gaps = (torch.stack(outputs[name]) - torch.stack(outputs["straightforward"])).abs().amax(-1)
+                equality = {
+                    "same_think_tokens": [r.think_ids for r in records] == reference_thinks,
+                    "think_tokens_before_first_difference": [
+                        common_prefix(r.think_ids or [], ref or [])
+                        for r, ref in zip(records, reference_thinks, strict=True)
+                    ],
+                    "think_tokens": [len(ref or []) for ref in reference_thinks],
+                    "max_action_difference": float(gaps.max()),
+                    "first_chunk_max_action_difference": float(gaps[: config.n_action_steps].max()),
+                }
     base = results["straightforward"]
     ratios = {
         name: {
@@ -213,7 +235,8 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     return {
         "results": {name: asdict(r) for name, r in results.items()},
         "speedup_over_straightforward": ratios,
-        "engine_equals_straightforward": {"same_think_tokens": same_tokens, "max_action_difference": action_gap},
+        "engine_equals_straightforward": equality,
+        "steady_chunk_stage_seconds": stages,
     }
 
 
@@ -315,20 +338,28 @@ def markdown(report: dict) -> str:
                 for name, x in loop["speedup_over_straightforward"].items()
             ],
         )
+        stage_names = list(next(iter(loop["steady_chunk_stage_seconds"].values())))
+        lines += [""] + table(
+            ["path (steady chunk, median s)", *stage_names],
+            [[name] + [f"{x[k]:.3f}" for k in stage_names] for name, x in loop["steady_chunk_stage_seconds"].items()],
+        )
         same = loop["engine_equals_straightforward"]
         lines += [
             "",
-            f"Engine without the schema vs straightforward: same THINK tokens {same['same_think_tokens']}, "
-            f"max action difference {same['max_action_difference']:.2e}.",
+            f"Engine without the schema vs straightforward: same THINK tokens {same['same_think_tokens']} "
+            f"(tokens before the first difference, per chunk: {same['think_tokens_before_first_difference']} of "
+            f"{same['think_tokens']}); max action difference {same['max_action_difference']:.2e}, first chunk "
+            f"{same['first_chunk_max_action_difference']:.2e}.",
         ]
     profile = report.get("forward_profile")
     if profile:
+        full = profile[0]["forward_ms"]
         rows = [
-            [row["input"], str(row["tokens"]), f"{row['forward_ms']:.1f}"]
+            [row["input"], str(row["tokens"]), f"{row['forward_ms']:.1f}", f"{row['forward_ms'] / full:.2f}"]
             + ["n/a (CPU)" if row["peak_gib"] is None else f"{row['peak_gib']:.2f}"]
             for row in profile
         ]
-        lines += [""] + table(["input (third+wrist)", "tokens", "forward ms", "peak GiB"], rows)
+        lines += [""] + table(["input (third+wrist)", "tokens", "forward ms", "relative to 8+8", "peak GiB"], rows)
     return "\n".join(lines) + "\n"
 
 

@@ -32,7 +32,11 @@ UNPLANNED_STEP_CHOICES = 9
 class StreamCursor:
     """Tokens written to a cached stream; fed to the model (one forward) when logits are needed."""
 
-    def __init__(self, advance: Callable[[list[int]], torch.Tensor], logits: Callable[[torch.Tensor], torch.Tensor]):
+    def __init__(
+        self,
+        advance: Callable[[list[int]], torch.Tensor],
+        logits: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor],
+    ):
         self._advance = advance  # feeds ids, returns the hidden state (1, H) after the last one
         self._logits = logits
         self.pending: list[int] = []
@@ -50,8 +54,11 @@ class StreamCursor:
         self.forward_passes += 1
         return hidden
 
-    def next_logits(self) -> torch.Tensor:
-        return self._logits(self.flush())[0].float()
+    def next_logits(self, token_ids: list[int] | None = None) -> torch.Tensor:
+        """Logits after the pending tokens: over the vocabulary, or over ``token_ids`` only (cheaper)."""
+        hidden = self.flush()
+        ids = None if token_ids is None else torch.tensor(token_ids, device=hidden.device)
+        return self._logits(hidden, ids)[0].float()
 
 
 @dataclass
@@ -101,11 +108,8 @@ class SchemaThinkDecoder:
         depth = 0
         while True:
             options = sorted({choices[i][depth] for i in alive})
-            if len(options) == 1:
-                token = options[0]  # decided by the schema: no forward pass
-            else:
-                logits = cursor.next_logits()
-                token = options[int(logits[options].argmax())]
+            # One option left: the schema decides it, no forward pass.
+            token = options[0] if len(options) == 1 else options[int(cursor.next_logits(options).argmax())]
             cursor.write([token])
             alive = [i for i in alive if choices[i][depth] == token]
             depth += 1

@@ -4,8 +4,10 @@ transformers' Gated DeltaNet layer continues its convolution and recurrent state
 steps: an input of several tokens with a cache restarts both from zero, silently dropping everything
 cached before it. Appending a frame pair, a template phrase or the closing tokens to a cached stream
 needs the continuation for any length. The convolution continues from its last `kernel` inputs (the
-update rule already handles any length) and the chunked delta rule starts from the cached recurrent
-state; the attention layers' KV cache already continues exactly.
+update rule already handles any length) and the delta rule starts from the cached recurrent state;
+the attention layers' KV cache already continues exactly. Short continuations (template words, closing
+tokens) take the token-by-token recurrent rule, long ones (frame pairs) the chunked rule, which pads
+to 64-token chunks.
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ import torch.nn.functional as F
 from torch import nn
 from transformers.cache_utils import Cache
 from transformers.models.qwen3_5.modeling_qwen3_5 import Qwen3_5GatedDeltaNet, apply_mask_to_padding_states
+
+# Continuations up to this many tokens use the recurrent rule: cheaper than one padded 64-token chunk.
+RECURRENT_CONTINUATION_MAX_TOKENS = 16
 
 
 class ContinuingGatedDeltaNet(Qwen3_5GatedDeltaNet):
@@ -49,7 +54,12 @@ class ContinuingGatedDeltaNet(Qwen3_5GatedDeltaNet):
         if self.num_v_heads // self.num_k_heads > 1:
             query = query.repeat_interleave(self.num_v_heads // self.num_k_heads, dim=2)
             key = key.repeat_interleave(self.num_v_heads // self.num_k_heads, dim=2)
-        core_attn_out, recurrent_state = self.chunk_gated_delta_rule(
+        delta_rule = (
+            self.recurrent_gated_delta_rule
+            if seq_len <= RECURRENT_CONTINUATION_MAX_TOKENS
+            else self.chunk_gated_delta_rule
+        )
+        core_attn_out, recurrent_state = delta_rule(
             query,
             key,
             value,

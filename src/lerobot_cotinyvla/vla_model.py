@@ -139,10 +139,17 @@ class CoTinyVLAModel(nn.Module):
         )
         return outputs.last_hidden_state, outputs.past_key_values
 
-    def reasoning_logits(self, hidden: torch.Tensor) -> torch.Tensor:
-        """Vocabulary logits (…, V) with the reasoning tokens' own output rows."""
-        logits = self.backbone.lm_head(hidden)
+    def reasoning_logits(self, hidden: torch.Tensor, token_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """Vocabulary logits (…, V) with the reasoning tokens' own output rows; only ``token_ids``'s when given."""
         output_rows = self.reasoning_embeddings if self.reasoning_output is None else self.reasoning_output
+        if token_ids is not None:
+            rows = self.backbone.lm_head.weight[token_ids]
+            is_reasoning = token_ids.unsqueeze(-1) == self.reasoning_token_ids
+            if is_reasoning.any():
+                reasoning = is_reasoning.to(rows.dtype) @ output_rows
+                rows = torch.where(is_reasoning.any(-1, keepdim=True), reasoning, rows)
+            return hidden @ rows.T
+        logits = self.backbone.lm_head(hidden)
         return logits.index_copy(-1, self.reasoning_token_ids, hidden @ output_rows.T)
 
     def action_chunk(self, query_hidden: torch.Tensor) -> torch.Tensor:
