@@ -244,3 +244,15 @@ def test_occlusion_blacks_out_one_view_only(make_config, stats, name, view):
     plan_ids = policy.engine.episodes[0].plan_ids
     expected, _ = full_recompute(policy, black, TASK, state, plan_ids)
     torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
+
+
+def test_the_summary_counts_every_episode_since_the_policy_was_built(make_config, stats):
+    policy, pre = build(make_config, stats, constrained_think=False, max_think_tokens=3)
+    for _ in range(2):
+        policy.reset()
+        for step in range(9):
+            policy.select_action(pre(env_observation(seed=step, task=TASK)))
+    summary = policy.inference_summary()
+    assert (summary["episodes"], summary["chunks"]) == (2, 4)
+    assert summary["truncated_spans"] == 4 and summary["malformed_spans"] == 4
+    assert summary["steady_chunk_median_s"] > 0 and summary["stage_median_s"]["generation"] > 0

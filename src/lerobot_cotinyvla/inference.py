@@ -16,6 +16,7 @@ Every cached extension equals a full recompute of the same sequence (`hybrid_cac
 from __future__ import annotations
 
 import logging
+import statistics
 import time
 from collections import defaultdict, deque
 from contextlib import contextmanager, nullcontext
@@ -100,6 +101,29 @@ class EpisodeState:
     chunks: list[ChunkRecord] = field(default_factory=list)
 
 
+def summarize_chunks(episodes: list[list[ChunkRecord]]) -> dict:
+    """Totals and medians over the chunks of some episodes: what an evaluation report needs."""
+    chunks = [chunk for episode in episodes for chunk in episode]
+    steady = [chunk for chunk in chunks if not chunk.initial]
+    initial = [chunk for chunk in chunks if chunk.initial]
+
+    def median(values: list[float]) -> float | None:
+        return statistics.median(values) if values else None
+
+    return {
+        "episodes": len(episodes),
+        "chunks": len(chunks),
+        "truncated_spans": sum(chunk.truncated for chunk in chunks),
+        "malformed_spans": sum(chunk.malformed for chunk in chunks),
+        "initial_chunk_median_s": median([chunk.seconds for chunk in initial]),
+        "steady_chunk_median_s": median([chunk.seconds for chunk in steady]),
+        "generated_tokens_per_chunk": median([chunk.generated_tokens for chunk in steady]),
+        "forward_passes_per_chunk": median([chunk.forward_passes for chunk in steady]),
+        "stage_median_s": {name: median([chunk.stage_seconds[name] for chunk in steady]) for name in STAGES},
+        "peak_memory_bytes": max((chunk.peak_memory_bytes or 0 for chunk in chunks), default=0) or None,
+    }
+
+
 class StageTimer:
     """Seconds per stage of one chunk (synchronising the GPU at stage boundaries)."""
 
@@ -134,6 +158,7 @@ class ClosedLoopEngine:
         self.window_steps = (config.frames_per_view - 1) * config.frame_stride + 1
         self.think_decoder = SchemaThinkDecoder(model.layout, config.max_think_slot_tokens)
         self.episodes: list[EpisodeState] = []
+        self.finished: list[list[ChunkRecord]] = []  # chunk records of the episodes ended by reset()
         self._black_patches: torch.Tensor | None = None
 
     @property
@@ -141,6 +166,8 @@ class ClosedLoopEngine:
         return self.model.reasoning_embeddings.device
 
     def reset(self) -> None:
+        """End the current episodes; their chunk records stay in ``finished`` (lerobot-eval resets first)."""
+        self.finished.extend(episode.chunks for episode in self.episodes if episode.chunks)
         self.episodes = []
 
     # Observations ----------------------------------------------------------------------------------

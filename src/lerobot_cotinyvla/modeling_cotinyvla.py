@@ -15,7 +15,7 @@ from torch import Tensor
 from .backbone import save_backbone_files
 from .configuration_cotinyvla import CoTinyVLAConfig
 from .cot_columns import CoTLabelIndex
-from .inference import ClosedLoopEngine
+from .inference import ClosedLoopEngine, summarize_chunks
 from .training_stream import TrainingStreamBuilder
 from .vla_model import CoTinyVLAModel
 
@@ -62,6 +62,10 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
     def chunk_records(self):
         """Per environment, what each chunk of the current episode generated (PLAN, THINK, timing)."""
         return [episode.chunks for episode in self.engine.episodes]
+
+    def inference_summary(self) -> dict:
+        """Span counts (truncated, malformed), latencies and stage times over every episode run so far."""
+        return summarize_chunks(self.engine.finished + [e.chunks for e in self.engine.episodes if e.chunks])
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         inputs, targets = self.training_streams.build(batch)
