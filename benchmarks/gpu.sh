@@ -8,6 +8,15 @@ OUT="${OUT:-benchmarks/results}"
 PYTHON="${PYTHON:-python3}"
 export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}" HF_HUB_OFFLINE=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
+# The lent machines hold torch and transformers but not lerobot, and reach no index: install from a
+# carried wheelhouse (WHEELS=path/to/wheels, made here with `pip download`) when lerobot is missing.
+if ! "$PYTHON" -c "import lerobot" 2>/dev/null; then
+  if [ -z "${WHEELS:-}" ]; then
+    echo "lerobot is not importable: carry a wheelhouse and pass WHEELS=... (see benchmarks/README.md)" >&2
+    exit 2
+  fi
+  "$PYTHON" -m pip install --quiet --no-index --find-links "$WHEELS" "lerobot==0.6.1"
+fi
 "$PYTHON" -m lerobot_cotinyvla.cli bench --model full --dtype bfloat16 --device cuda --chunks 6 \
   --out "$OUT" --name full_bfloat16_cuda
 if "$PYTHON" -c "import fla, causal_conv1d" 2>/dev/null; then
