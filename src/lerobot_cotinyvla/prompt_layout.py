@@ -8,10 +8,10 @@ One control step reads::
     chunk segment     <|proprio|>\\n <|think_start|>{THINK}<|think_end|> <|action_query|>
 
 The episode segment is constant over an episode, so its cache is computed once; frames are interleaved
-by time so that each new frame pair can be appended as it arrives; only the chunk segment is left when
-a chunk is due. Each piece is tokenised on its own, so the ids are the same whether the stream is built
-at once (training) or piece by piece (inference). Reasoning targets are the span contents and their
-closing delimiters; the opening delimiters are given, never predicted.
+by time so that each new frame pair can be appended as it arrives; the newest frame pair and the chunk
+segment are left when a chunk is due. Each piece is tokenised on its own, so the ids are the same
+whether the stream is built at once (training) or piece by piece (inference). Reasoning targets are
+the span contents and their closing delimiters; the opening delimiters are given, never predicted.
 """
 
 from __future__ import annotations
