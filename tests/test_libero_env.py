@@ -72,7 +72,8 @@ def test_policy_returns_valid_actions_for_libero_observations(libero_policy):
         env.close()
 
 
-def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_policy, tmp_path):
+@pytest.mark.parametrize("batch_size", [1, 2])
+def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_policy, tmp_path, batch_size):
     *_, folder = libero_policy
     prepare_libero()
     command = [
@@ -85,8 +86,8 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
         "--env.episode_length=10",
         "--env.observation_height=96",
         "--env.observation_width=96",
-        "--eval.n_episodes=1",
-        "--eval.batch_size=1",
+        f"--eval.n_episodes={batch_size}",
+        f"--eval.batch_size={batch_size}",
         "--policy.test_time_intervention=occlude_wrist",  # intervention fields reach the policy from the CLI
         f"--output_dir={tmp_path / 'eval'}",
     ]
@@ -95,4 +96,4 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
     )
     assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 1
+    assert info["overall"]["n_episodes"] == batch_size
