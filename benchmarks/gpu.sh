@@ -8,14 +8,14 @@ OUT="${OUT:-benchmarks/results}"
 PYTHON="${PYTHON:-python3}"
 export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}" HF_HUB_OFFLINE=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
-# The lent machines hold torch and transformers but not lerobot, and reach no index: install from a
-# carried wheelhouse (WHEELS=path/to/wheels, made here with `pip download`) when lerobot is missing.
+# The lent machines hold torch but not lerobot, and reach no index: install the carried wheelhouse
+# (benchmarks/make_wheelhouse.sh) when lerobot is missing.
 if ! "$PYTHON" -c "import lerobot" 2>/dev/null; then
   if [ -z "${WHEELS:-}" ]; then
-    echo "lerobot is not importable: carry a wheelhouse and pass WHEELS=... (see benchmarks/README.md)" >&2
+    echo "lerobot is not importable: run benchmarks/make_wheelhouse.sh here, carry it, pass WHEELS=wheelhouse" >&2
     exit 2
   fi
-  "$PYTHON" -m pip install --quiet --no-index --find-links "$WHEELS" "lerobot==0.6.1"
+  "$PYTHON" -m pip install --quiet --no-index --no-deps "$WHEELS"/*.whl
 fi
 "$PYTHON" -m lerobot_cotinyvla.cli bench --model full --dtype bfloat16 --device cuda --chunks 6 \
   --out "$OUT" --name full_bfloat16_cuda
