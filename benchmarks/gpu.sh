@@ -15,7 +15,9 @@ if ! "$PYTHON" -c "import lerobot" 2>/dev/null; then
     echo "lerobot is not importable: run benchmarks/make_wheelhouse.sh here, carry it, pass WHEELS=wheelhouse" >&2
     exit 2
   fi
-  "$PYTHON" -m pip install --quiet --no-index --no-deps "$WHEELS"/*.whl
+  SITE="$PWD/.gpu-site"  # its own folder, first on the path: the image's site-packages stay untouched
+  "$PYTHON" -m pip install --quiet --no-index --no-deps --target "$SITE" "$WHEELS"/*.whl
+  export PYTHONPATH="$SITE:$PYTHONPATH"
 fi
 "$PYTHON" -m lerobot_cotinyvla.cli bench --model full --dtype bfloat16 --device cuda --chunks 6 \
   --out "$OUT" --name full_bfloat16_cuda
