@@ -5,6 +5,7 @@ import os
 import numpy as np
 import pytest
 
+from lerobot_cotinyvla.demos import privileged_state
 from lerobot_cotinyvla.libero_sim import make_task_env
 from lerobot_cotinyvla.scripted_expert import PickPlaceExpert, yaw_error
 
@@ -13,14 +14,17 @@ needs_libero = pytest.mark.skipif(
 )
 
 
-def run_expert(suite: str, task_id: int, max_steps: int = 300) -> tuple[bool, int]:
+def run_expert(suite: str, task_id: int, max_steps: int = 300, layout: int = 0) -> tuple[bool, int]:
+    """Run the expert like `cotinyvla demos`; LeRobot's env takes the next initial layout at each reset."""
     env, _ = make_task_env(suite, task_id, image_size=32)
     try:
-        env.reset(seed=0)
+        for seed in range(layout + 1):
+            env.reset(seed=seed)
         simulator = env._env.env
         expert = PickPlaceExpert.for_env(simulator)
+        target = None if f"{expert.target_name}_pos" in simulator._get_observations() else expert.target_name
         for step in range(1, max_steps + 1):
-            _, _, _, _, info = env.step(expert.act(simulator._get_observations()))
+            _, _, _, _, info = env.step(expert.act(privileged_state(simulator, target)))
             if info.get("is_success"):
                 return True, step
         return False, max_steps
@@ -47,3 +51,13 @@ def test_expert_solves_a_pick_and_place_task(suite, task_id):
 @pytest.mark.parametrize("task_id", [1, 2, 3, 4, 5, 7, 8, 9])
 def test_expert_solves_the_other_spatial_tasks(task_id):
     assert run_expert("libero_spatial", task_id)[0]
+
+
+@needs_libero
+@pytest.mark.slow
+@pytest.mark.parametrize("layout", [0, 1])
+@pytest.mark.parametrize("task_id", [2, 9])
+def test_expert_solves_the_wine_bottle_goal_tasks(task_id, layout):
+    """The bottle is gripped by the neck: lowered to its middle, the hand lands on the neck and topples it."""
+    success, steps = run_expert("libero_goal", task_id, layout=layout)
+    assert success, f"libero_goal/{task_id} layout {layout} not solved in {steps} steps"

@@ -56,6 +56,9 @@ class ExpertSettings:
     rim_room: float = 0.1  # free distance from the bowl's center the open fingers need on the gripped side
     bowl_grasp_height: float = 0.01
     object_grasp_height: float = 0.0
+    # A wine bottle stands 15.8 cm tall and the hand's collision hull reaches down to 3 cm above the grip point:
+    # lowered to the bottle's middle the hand lands on the neck and topples it, so it is gripped by the neck's top.
+    bottle_grasp_height: float = 0.135
     carry_height: float = 0.25  # held object above the target while moving: clears basket rims
     place_height: float = 0.03
     basket_drop_height: float = 0.10
@@ -85,7 +88,8 @@ class PickPlaceExpert:
         self.place_height = s.basket_drop_height if "basket" in target_name else s.place_height
         self.rim_angle = rim_angle
         rim = s.bowl_rim_offset * np.array([np.cos(rim_angle), np.sin(rim_angle)])
-        self.grasp_offset = np.array([*rim, s.bowl_grasp_height] if is_bowl else [0.0, 0.0, s.object_grasp_height])
+        grasp_height = s.bottle_grasp_height if "bottle" in object_name else s.object_grasp_height
+        self.grasp_offset = np.array([*rim, s.bowl_grasp_height] if is_bowl else [0.0, 0.0, grasp_height])
 
     @classmethod
     def for_env(cls, simulator, settings: ExpertSettings | None = None) -> PickPlaceExpert:
