@@ -22,9 +22,8 @@ def run_expert(suite: str, task_id: int, max_steps: int = 300, layout: int = 0) 
             env.reset(seed=seed)
         simulator = env._env.env
         expert = PickPlaceExpert.for_env(simulator)
-        target = None if f"{expert.target_name}_pos" in simulator._get_observations() else expert.target_name
         for step in range(1, max_steps + 1):
-            _, _, _, _, info = env.step(expert.act(privileged_state(simulator, target)))
+            _, _, _, _, info = env.step(expert.act(privileged_state(simulator, expert.target_name)))
             if info.get("is_success"):
                 return True, step
         return False, max_steps

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import torch
 
+from .inference import frame_at
+from .interventions import stack_frames
 from .modeling_cotinyvla import CoTinyVLAPolicy
 from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
 from .vla_model import StreamInputs
@@ -89,8 +91,8 @@ class StraightforwardLoop:
                     episode, (None, None), state, layout.plan_end_id, config.max_plan_tokens
                 )
             episode = episode + self.plan_ids + [layout.plan_end_id] + layout.newline.ids
-        window = [self.frames[len(self.frames) - 1 - (self.step - s)] for s in self.engine.window_steps_of(self.step)]
-        images = (torch.cat([p.flatten(0, 1) for p, _ in window]), torch.cat([g for _, g in window]))
+        window = [frame_at(self.frames, self.step, step) for step in self.engine.window_steps_of(self.step)]
+        images = stack_frames(window)
         ids = episode + layout.frame_segment(len(window), config.view_names).ids + layout.chunk_prefix().ids
         think = None
         if config.use_think:
@@ -249,12 +251,12 @@ def forward_profile(make_policy, repeats: int = 3) -> list[dict]:
         engine, layout = policy.engine, policy.model.layout
         ids = layout.episode_prefix(batch["task"][0]).ids + layout.frame_segment(frames, policy.config.view_names).ids
         ids += layout.chunk_prefix().ids + layout.query().ids
-        window = [(batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0])] * frames
+        pixel_values, image_grid_thw = stack_frames([(batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0])] * frames)
         inputs = StreamInputs(
             torch.tensor([ids], device=engine.device),
             None,
-            torch.cat([p.flatten(0, 1) for p, _ in window]).to(engine.device),
-            torch.cat([g for _, g in window]).to(engine.device),
+            pixel_values.to(engine.device),
+            image_grid_thw.to(engine.device),
             batch["observation.state"].to(engine.device),
         )
         timings = []

@@ -88,10 +88,13 @@ class SchemaThinkDecoder:
         encode = layout.text
         self.gripper_choices = [encode(f"\nGripper: {g.value}\nNext:").ids for g in GripperState]
         self._masks: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        self._step_choices: dict[int, list[list[int]]] = {}
 
     def step_choices(self, num_plan_steps: int | None) -> list[list[int]]:
         steps = num_plan_steps or UNPLANNED_STEP_CHOICES
-        return [self.layout.text(f"Phase: step {k}:").ids for k in range(1, steps + 1)]
+        if steps not in self._step_choices:
+            self._step_choices[steps] = [self.layout.text(f"Phase: step {k}:").ids for k in range(1, steps + 1)]
+        return self._step_choices[steps]
 
     def decode(self, cursor: StreamCursor, num_plan_steps: int | None) -> Span:
         """Write a THINK after `<|think_start|>`; returns its contents (truncated: a slot hit its cap)."""

@@ -141,14 +141,14 @@ def record_demos(
     return results
 
 
-def privileged_state(simulator, target: str | None) -> dict:
+def privileged_state(simulator, target: str) -> dict:
     """The simulator's observation dict, plus the position of a target that is not an object.
 
     Objects come with `<name>_pos`; targets such as `flat_stove_1_cook_region` are sites, fixtures such
     as `desk_caddy_1` are bodies (`<name>_main`).
     """
     state = simulator._get_observations()
-    if target is not None:
+    if f"{target}_pos" not in state:
         model, data = simulator.sim.model, simulator.sim.data
         if target in model.site_names:
             state[target] = np.array(data.site_xpos[model.site_name2id(target)])
@@ -162,14 +162,12 @@ def _record_episode(dataset, env, env_preprocessor, suite_name, task_id, seed, m
     raw, _ = env.reset(seed=seed)
     simulator = env._env.env  # robosuite env under LIBERO's wrapper: privileged object poses for the expert
     expert = PickPlaceExpert.for_env(simulator)
-    target_name = expert.target_name
-    target = target_name if f"{target_name}_pos" not in simulator._get_observations() else None
     success = False
     steps = 0
     for step in range(1, max_steps + 1):
         steps = step
         observation = policy_observation(raw, env_preprocessor)
-        action = expert.act(privileged_state(simulator, target))
+        action = expert.act(privileged_state(simulator, expert.target_name))
         dataset.add_frame(
             {
                 THIRD_PERSON_KEY: _frame_uint8(observation[THIRD_PERSON_KEY]),

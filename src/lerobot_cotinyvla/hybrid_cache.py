@@ -12,8 +12,6 @@ to 64-token chunks.
 
 from __future__ import annotations
 
-import copy
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -80,8 +78,3 @@ def enable_multi_token_continuation(backbone: nn.Module) -> None:
     for module in backbone.modules():
         if type(module) is Qwen3_5GatedDeltaNet:
             module.__class__ = ContinuingGatedDeltaNet
-
-
-def copy_cache(cache: Cache) -> Cache:
-    """An independent copy of a cache: a cached episode prefix stays intact while a chunk extends its copy."""
-    return copy.deepcopy(cache)

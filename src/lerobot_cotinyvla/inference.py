@@ -15,6 +15,7 @@ Every cached extension equals a full recompute of the same sequence (`hybrid_cac
 
 from __future__ import annotations
 
+import copy
 import logging
 import statistics
 import time
@@ -27,8 +28,7 @@ from transformers.cache_utils import Cache
 
 from .configuration_cotinyvla import CoTinyVLAConfig
 from .decoding import SchemaThinkDecoder, Span, StreamCursor, greedy_span
-from .hybrid_cache import copy_cache
-from .interventions import Frame, Intervention
+from .interventions import Frame, Intervention, stack_frames
 from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
 from .reasoning import ReasoningFormatError, parse_plan, parse_think
 from .vla_model import CoTinyVLAModel, StreamInputs
@@ -72,7 +72,8 @@ class Stream:
     next_position: int = 0
 
     def copy(self) -> Stream:
-        return Stream(copy_cache(self.cache), self.next_position)
+        """An independent copy: a cached episode prefix stays intact while a chunk extends its copy."""
+        return Stream(copy.deepcopy(self.cache), self.next_position)
 
 
 @dataclass
@@ -95,6 +96,8 @@ class EpisodeState:
     prefix: Stream | None = None  # episode segment with its PLAN
     plan_ids: list[int] | None = None
     plan_text: str | None = None
+    plan_steps: int | None = None  # subgoals of a PLAN that parses
+    plan_malformed: bool = False
     next_window: PendingWindow | None = None
     streamed_frame_seconds: float = 0.0
     actions: deque = field(default_factory=deque)
@@ -122,6 +125,11 @@ def summarize_chunks(episodes: list[list[ChunkRecord]]) -> dict:
         "stage_median_s": {name: median([chunk.stage_seconds[name] for chunk in steady]) for name in STAGES},
         "peak_memory_bytes": max((chunk.peak_memory_bytes or 0 for chunk in chunks), default=0) or None,
     }
+
+
+def frame_at(frames: deque[Frame], newest_step: int, step: int) -> Frame:
+    """The frame of environment ``step`` in a window whose last frame is from ``newest_step``."""
+    return frames[len(frames) - 1 - (newest_step - step)]
 
 
 class StageTimer:
@@ -217,7 +225,7 @@ class ClosedLoopEngine:
         return [max(0, due_step - (count - 1 - i) * stride) for i in range(count)]
 
     def frame_at(self, episode: EpisodeState, step: int) -> Frame:
-        return episode.frames[len(episode.frames) - 1 - (episode.step - step)]
+        return frame_at(episode.frames, episode.step, step)
 
     def arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> tuple[list[int], tuple | None]:
         """Ids and images of the window's frame pairs that have arrived and are not yet in its stream."""
@@ -238,8 +246,7 @@ class ClosedLoopEngine:
         ids = []
         for index in range(first_index, first_index + len(frames)):
             ids += self.model.layout.frame_step(index, self.config.view_names).ids
-        pixel_values = torch.cat([patches.flatten(0, 1) for patches, _ in frames])
-        return ids, (pixel_values, torch.cat([grid for _, grid in frames]))
+        return ids, stack_frames(frames)
 
     # Actions ---------------------------------------------------------------------------------------
 
@@ -293,7 +300,7 @@ class ClosedLoopEngine:
             cursor.write(frame_ids + chunk_ids)
             think = None
             if self.use_think:
-                think = self.decode_think(cursor, episode.plan_text)
+                think = self.decode_think(cursor, episode.plan_steps)
                 cursor.write([layout.think_end_id, layout.query_id])
                 generated += len(think.ids)
                 truncated |= think.truncated
@@ -311,7 +318,7 @@ class ClosedLoopEngine:
             generated_tokens=generated,
             forward_passes=forward_passes,
             truncated=truncated,
-            malformed=self.malformed(episode.plan_text, think_text),
+            malformed=episode.plan_malformed or self.malformed(think_text, episode.plan_steps),
             initial=initial,
             seconds=time.perf_counter() - started,
             stage_seconds={name: timer.seconds.get(name, 0.0) for name in STAGES},
@@ -366,7 +373,8 @@ class ClosedLoopEngine:
         """
         layout = self.model.layout
         instruction = self.intervention.instruction(task)
-        episode.task, episode.instruction, episode.plan_text, episode.plan_ids = task, instruction, None, None
+        episode.task, episode.instruction = task, instruction
+        episode.plan_text, episode.plan_ids, episode.plan_steps, episode.plan_malformed = None, None, None, False
         episode.prefix = Stream()
         cursor = self.cursor(episode.prefix, None)
         cursor.write(layout.episode_prefix(instruction).ids)
@@ -382,24 +390,24 @@ class ClosedLoopEngine:
                 episode.plan_ids = layout.text(episode.plan_text).ids
                 cursor.write(episode.plan_ids)
             cursor.write([layout.plan_end_id] + layout.newline.ids)
+            if episode.plan_text:  # an empty PLAN (the intervention) has no steps, and is not malformed
+                try:
+                    episode.plan_steps = len(parse_plan(episode.plan_text))
+                except ReasoningFormatError:
+                    episode.plan_malformed = True
         cursor.flush()
         return plan, cursor.forward_passes
 
-    def decode_think(self, cursor: StreamCursor, plan_text: str | None) -> Span:
-        layout = self.model.layout
+    def decode_think(self, cursor: StreamCursor, plan_steps: int | None) -> Span:
         if not self.config.constrained_think:
-            return greedy_span(cursor, layout.think_end_id, self.config.max_think_tokens)
-        try:
-            steps = len(parse_plan(plan_text)) if plan_text else None
-        except ReasoningFormatError:
-            steps = None
-        return self.think_decoder.decode(cursor, steps)
+            return greedy_span(cursor, self.model.layout.think_end_id, self.config.max_think_tokens)
+        return self.think_decoder.decode(cursor, plan_steps)
 
-    def malformed(self, plan: str | None, think: str | None) -> bool:
+    @staticmethod
+    def malformed(think: str | None, plan_steps: int | None) -> bool:
         try:
-            steps = len(parse_plan(plan)) if plan else None
             if think is not None:
-                parse_think(think, steps)
+                parse_think(think, plan_steps)
         except ReasoningFormatError:
             return True
         return False

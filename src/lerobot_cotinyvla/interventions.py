@@ -29,6 +29,11 @@ DEFAULT_POLITENESS_MARKER = "please"
 Frame = tuple[torch.Tensor, torch.Tensor]  # (patches (V, P, D), grid (V, 3)) of one environment step
 
 
+def stack_frames(frames: list[Frame]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The backbone's image inputs for frames in stream order: patches (N, D) and grids (images, 3)."""
+    return torch.cat([patches.flatten(0, 1) for patches, _ in frames]), torch.cat([grid for _, grid in frames])
+
+
 @dataclass(frozen=True)
 class Intervention:
     name: str = "none"
@@ -63,8 +68,10 @@ class Intervention:
     def instruction(self, instruction: str) -> str:
         if self.name == "politeness":
             return f"{self.text or DEFAULT_POLITENESS_MARKER} {instruction}"
-        if self.name != "paraphrase" or self.text:
-            return self.text if self.name == "paraphrase" else instruction
+        if self.name != "paraphrase":
+            return instruction
+        if self.text:
+            return self.text
         try:
             return paraphrases_for(instruction, self.paraphrase_seed)[0]
         except (RuntimeError, ValueError) as e:
