@@ -24,3 +24,19 @@ def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, t
     )
     assert json.loads(json_path.read_text())["closed_loop"]["results"].keys() == results.keys()
     assert "| engine_schema |" in md_path.read_text()
+
+
+def test_a_bfloat16_cpu_run_also_reports_ratios_at_equal_kernels(tiny_backbone, tmp_path):
+    policy = bench_policy("tiny", "bfloat16", "cpu", str(tiny_backbone), image_size=64)
+    loop = closed_loop_benchmark(policy, chunks=2)
+    assert set(loop["results"]) == {"straightforward", "straightforward_prepacked", "engine", "engine_schema"}
+    assert set(loop["speedup_at_equal_kernels"]) == {"engine", "engine_schema"}
+    # Prepacked kernels are bit-identical to stock ones: both straightforward runs decode the same THINKs.
+    assert (
+        loop["results"]["straightforward_prepacked"]["think_tokens_per_steady_chunk"]
+        == (loop["results"]["straightforward"]["think_tokens_per_steady_chunk"])
+    )
+    _, md_path = write_report(
+        {"model": "tiny", "dtype": "bfloat16", "environment": {"device": "cpu"}, "closed_loop": loop}, tmp_path, "t"
+    )
+    assert "Against straightforward_prepacked" in md_path.read_text()

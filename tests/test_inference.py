@@ -3,7 +3,9 @@
 import pytest
 import torch
 from helpers import THIRD, WRIST, env_observation, raw_training_batch, training_batch
+from transformers.models.qwen3_5.modeling_qwen3_5 import torch_recurrent_gated_delta_rule
 
+from lerobot_cotinyvla import hybrid_cache
 from lerobot_cotinyvla.inference import Stream
 from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.paraphrase import is_executable
@@ -68,8 +70,10 @@ def test_streamed_frames_and_cached_prefix_equal_a_full_recompute(make_config, s
     torch.testing.assert_close(chunk, expected, atol=1e-4, rtol=1e-4)
 
 
-def test_a_multi_token_append_continues_the_gated_deltanet_state(make_config, stats):
+@pytest.mark.parametrize("single_chunk_max", [0, 10_000], ids=["transformers_chunk_rule", "single_chunk_rule"])
+def test_a_multi_token_append_continues_the_gated_deltanet_state(make_config, stats, monkeypatch, single_chunk_max):
     """HF's Gated DeltaNet restarts its state on a multi-token call with a cache; ours continues it."""
+    monkeypatch.setattr(hybrid_cache, "SINGLE_CHUNK_MAX_TOKENS", single_chunk_max)
     policy, pre = build(make_config, stats)
     engine, layout = policy.engine, policy.model.layout
     batch = training_batch(pre, raw_training_batch(batch_size=1))
@@ -82,6 +86,22 @@ def test_a_multi_token_append_continues_the_gated_deltanet_state(make_config, st
         appended = engine.extend(stream, rest, images=images)
         whole = engine.extend(Stream(), prefix + rest, images=images)
     torch.testing.assert_close(appended[:, -1], whole[:, -1], atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("length", [2, 7, 64, 125])
+def test_the_single_chunk_delta_rule_equals_the_token_by_token_rule(length):
+    generator = torch.Generator().manual_seed(length)
+    heads, dim = 4, 16
+    query, key, value = (torch.randn(1, length, heads, dim, generator=generator) for _ in range(3))
+    g = -3 * torch.rand(1, length, heads, generator=generator)  # strong decay: exp(cumsum) underflows
+    beta = torch.rand(1, length, heads, generator=generator)
+    state = torch.randn(1, heads, dim, dim, generator=generator)
+    expected, expected_state = torch_recurrent_gated_delta_rule(
+        query, key, value, g, beta, state, output_final_state=True, use_qk_l2norm_in_kernel=True
+    )
+    out, final_state = hybrid_cache.single_chunk_gated_delta_rule(query, key, value, g, beta, state)
+    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(final_state, expected_state, atol=1e-5, rtol=1e-4)
 
 
 def test_evaluation_chunk_equals_the_training_forward_on_the_same_stream(make_config, stats):

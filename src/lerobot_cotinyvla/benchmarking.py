@@ -23,6 +23,7 @@ import torch
 from .inference import frame_at
 from .interventions import stack_frames
 from .modeling_cotinyvla import CoTinyVLAPolicy
+from .prepacked_linear import prepacked_linears, stock_linears
 from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
 from .vla_model import StreamInputs
 
@@ -178,25 +179,54 @@ def synthetic_batches(policy: CoTinyVLAPolicy, steps: int, seed: int = 0) -> lis
     return batches
 
 
+def run_straightforward(name: str, policy: CoTinyVLAPolicy, batches: list[dict]) -> tuple[LoopResult, list, list]:
+    """The straightforward loop over the episode: its result, actions and THINK ids per chunk."""
+    loop = StraightforwardLoop(policy)
+    result, actions, _ = run_loop(name, loop.select_action, batches, policy.config.n_action_steps)
+    steady = loop.records[1:]
+    result.forward_passes_per_steady_chunk = statistics.mean(r["forward_passes"] for r in steady)
+    result.think_tokens_per_steady_chunk = statistics.mean(len(r["think_ids"] or []) for r in steady)
+    return result, actions, [r["think_ids"] for r in loop.records]
+
+
+def speedups(base: LoopResult, results: dict[str, LoopResult]) -> dict[str, dict[str, float]]:
+    return {
+        name: {
+            "steady_chunk_latency_x": base.steady_chunk_median_s / r.steady_chunk_median_s,
+            "steady_chunk_p95_x": base.steady_chunk_p95_s / r.steady_chunk_p95_s,
+            "initial_chunk_latency_x": base.initial_chunk_s / r.initial_chunk_s,
+            "compute_per_8_steps_x": base.seconds_per_8_steps / r.seconds_per_8_steps,
+            "forward_passes_fraction": r.forward_passes_per_steady_chunk / base.forward_passes_per_steady_chunk,
+        }
+        for name, r in results.items()
+        if name.startswith("engine")
+    }
+
+
 def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
-    """Our engine (with and without the THINK schema) against the straightforward loop, same run."""
+    """Our engine (with and without the THINK schema) against the straightforward loop, same run.
+
+    The straightforward loop runs on stock `nn.Linear` calls, as the paper's code does. Where our
+    engine's prepacked CPU kernels are in effect (bfloat16 on the CPU) the loop runs a second time on
+    those kernels, so that the report also gives the ratios at equal kernels.
+    """
     config = policy.config
     steps = chunks * config.n_action_steps
     batches = synthetic_batches(policy, steps + 1)[:steps]
     results, outputs, stages = {}, {}, {}
+    prepacked = bool(prepacked_linears(policy)) and policy.model.dtype == torch.bfloat16 and config.device == "cpu"
     with torch.no_grad():
-        straightforward = StraightforwardLoop(policy)
-        results["straightforward"], outputs["straightforward"], _ = run_loop(
-            "straightforward", straightforward.select_action, batches, config.n_action_steps
-        )
-        steady = straightforward.records[1:]
-        results["straightforward"].forward_passes_per_steady_chunk = statistics.mean(
-            r["forward_passes"] for r in steady
-        )
-        results["straightforward"].think_tokens_per_steady_chunk = statistics.mean(
-            len(r["think_ids"] or []) for r in steady
-        )
-        reference_thinks = [r["think_ids"] for r in straightforward.records]
+        with stock_linears(policy):
+            results["straightforward"], outputs["straightforward"], reference_thinks = run_straightforward(
+                "straightforward", policy, batches
+            )
+        if prepacked:
+            results["straightforward_prepacked"], prepacked_actions, prepacked_thinks = run_straightforward(
+                "straightforward_prepacked", policy, batches
+            )
+            prepacked_equal = prepacked_thinks == reference_thinks and torch.equal(
+                torch.stack(prepacked_actions), torch.stack(outputs["straightforward"])
+            )
         for name, constrained in (("engine", False), ("engine_schema", True)):
             policy.config.constrained_think = constrained
             policy.reset()
@@ -222,24 +252,16 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
                     "max_action_difference": float(gaps.max()),
                     "first_chunk_max_action_difference": float(gaps[: config.n_action_steps].max()),
                 }
-    base = results["straightforward"]
-    ratios = {
-        name: {
-            "steady_chunk_latency_x": base.steady_chunk_median_s / r.steady_chunk_median_s,
-            "steady_chunk_p95_x": base.steady_chunk_p95_s / r.steady_chunk_p95_s,
-            "initial_chunk_latency_x": base.initial_chunk_s / r.initial_chunk_s,
-            "compute_per_8_steps_x": base.seconds_per_8_steps / r.seconds_per_8_steps,
-            "forward_passes_fraction": r.forward_passes_per_steady_chunk / base.forward_passes_per_steady_chunk,
-        }
-        for name, r in results.items()
-        if name != "straightforward"
-    }
-    return {
+    report = {
         "results": {name: asdict(r) for name, r in results.items()},
-        "speedup_over_straightforward": ratios,
+        "speedup_over_straightforward": speedups(results["straightforward"], results),
         "engine_equals_straightforward": equality,
         "steady_chunk_stage_seconds": stages,
     }
+    if prepacked:
+        report["speedup_at_equal_kernels"] = speedups(results["straightforward_prepacked"], results)
+        report["prepacked_kernels_give_identical_outputs"] = prepacked_equal
+    return report
 
 
 def forward_profile(make_policy, repeats: int = 3) -> list[dict]:
@@ -333,13 +355,18 @@ def markdown(report: dict) -> str:
                 for r in loop["results"].values()
             ],
         )
-        lines += [""] + table(
-            ["path", "steady latency x", "p95 x", "initial x", "compute per 8 steps x", "passes (fraction)"],
-            [
-                [name] + [f"{x[k]:.1f}" for k in list(x)[:4]] + [f"{x['forward_passes_fraction']:.2f}"]
-                for name, x in loop["speedup_over_straightforward"].items()
-            ],
-        )
+        for key, baseline in (
+            ("speedup_over_straightforward", "straightforward (stock nn.Linear)"),
+            ("speedup_at_equal_kernels", "straightforward_prepacked (the engine's kernels)"),
+        ):
+            if key in loop:
+                lines += ["", f"Against {baseline}:", ""] + table(
+                    ["path", "steady latency x", "p95 x", "initial x", "compute per 8 steps x", "passes (fraction)"],
+                    [
+                        [name] + [f"{x[k]:.1f}" for k in list(x)[:4]] + [f"{x['forward_passes_fraction']:.2f}"]
+                        for name, x in loop[key].items()
+                    ],
+                )
         stage_names = list(next(iter(loop["steady_chunk_stage_seconds"].values())))
         lines += [""] + table(
             ["path (steady chunk, median s)", *stage_names],
@@ -353,6 +380,11 @@ def markdown(report: dict) -> str:
             f"{same['think_tokens']}); max action difference {same['max_action_difference']:.2e}, first chunk "
             f"{same['first_chunk_max_action_difference']:.2e}.",
         ]
+        if "prepacked_kernels_give_identical_outputs" in loop:
+            lines.append(
+                "Straightforward on prepacked vs stock kernels: identical THINK tokens and actions "
+                f"{loop['prepacked_kernels_give_identical_outputs']}."
+            )
     profile = report.get("forward_profile")
     if profile:
         full = profile[0]["forward_ms"]

@@ -45,9 +45,10 @@ class ChunkRecord:
     ``stage_seconds``: host-side preparation ("preprocessing"), the episode prefix with its PLAN
     ("plan", first chunk only), the forward pass of the frames that arrived with this observation and
     the chunk segment ("vision_language", which contains the "projector"), THINK decoding
-    ("generation") and the "action_head". ``forward_passes`` counts the passes made when the chunk
-    was due (PLAN included on the first chunk). ``streamed_frame_seconds`` is the frame ingestion done in the
-    steps before the chunk was due, while the previous chunk executed.
+    ("generation": the passes after the first, and every logits projection) and the "action_head".
+    ``forward_passes`` counts the passes made when the chunk was due (PLAN included on the first
+    chunk). ``streamed_frame_seconds`` is the frame ingestion done in the steps before the chunk was
+    due, while the previous chunk executed.
     """
 
     plan: str | None
@@ -355,15 +356,22 @@ class ClosedLoopEngine:
         self, stream: Stream, proprio: torch.Tensor | None, timer: StageTimer | None = None, images=None
     ) -> StreamCursor:
         """A cursor on ``stream``. Its first pass (the chunk segment's forward) carries ``images``; the
-        passes after it are generation."""
+        passes after it and every logits projection are generation."""
+
+        def timed(name: str):
+            return timer.stage(name) if timer else nullcontext()
 
         def advance(ids: list[int]) -> torch.Tensor:
             first = cursor.forward_passes == 0
             state = proprio if self.model.layout.proprio_id in ids else None
-            with timer.stage("vision_language" if first else "generation") if timer else nullcontext():
+            with timed("vision_language" if first else "generation"):
                 return self.extend(stream, ids, images=images if first else None, state=state)[:, -1]
 
-        cursor = StreamCursor(advance, self.model.reasoning_logits)
+        def logits(hidden: torch.Tensor, token_ids: torch.Tensor | None) -> torch.Tensor:
+            with timed("generation"):
+                return self.model.reasoning_logits(hidden, token_ids)
+
+        cursor = StreamCursor(advance, logits)
         return cursor
 
     def build_prefix(self, episode: EpisodeState, task: str) -> tuple[Span, int]:

@@ -12,6 +12,7 @@ from transformers.cache_utils import Cache
 from .backbone import build_backbone
 from .configuration_cotinyvla import CoTinyVLAConfig
 from .hybrid_cache import enable_multi_token_continuation
+from .prepacked_linear import enable_prepacked_linears
 from .prompt_layout import PromptLayout
 from .reasoning import REASONING_SPECIAL_TOKENS
 
@@ -71,6 +72,8 @@ class CoTinyVLAModel(nn.Module):
         self.proprio_projector = two_layer_mlp(config.state_dim, config.proprio_hidden_dim, hidden)
         self.action_head = two_layer_mlp(hidden, config.action_head_hidden_dim, config.chunk_size * config.action_dim)
 
+        if config.prepack_cpu_linears:
+            enable_prepacked_linears(self)
         if config.gradient_checkpointing:
             self.backbone.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         if config.freeze_vision_encoder:
