@@ -3,6 +3,7 @@
 import pytest
 import torch
 from helpers import THIRD, WRIST, env_observation, raw_training_batch, training_batch
+from transformers.integrations.sdpa_attention import sdpa_attention_forward
 from transformers.models.qwen3_5.modeling_qwen3_5 import torch_recurrent_gated_delta_rule
 
 from lerobot_cotinyvla import hybrid_cache
@@ -11,6 +12,7 @@ from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.paraphrase import is_executable
 from lerobot_cotinyvla.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
 from lerobot_cotinyvla.reasoning import GripperState, parse_think
+from lerobot_cotinyvla.short_query_attention import short_query_attention
 from lerobot_cotinyvla.vla_model import StreamInputs
 
 TASK = "pick up the black bowl next to the ramekin and place it on the plate"
@@ -276,3 +278,18 @@ def test_the_summary_counts_every_episode_since_the_policy_was_built(make_config
     assert (summary["episodes"], summary["chunks"]) == (2, 4)
     assert summary["truncated_spans"] == 4 and summary["malformed_spans"] == 4
     assert summary["steady_chunk_median_s"] > 0 and summary["stage_median_s"]["generation"] > 0
+
+
+@pytest.mark.parametrize(("queries", "keys", "masked"), [(1, 40, False), (5, 40, True), (6, 6, False)])
+def test_short_query_attention_equals_sdpa(queries, keys, masked):
+    """The eager form taken for short CPU queries computes what SDPA computes, with and without a mask."""
+    generator = torch.Generator().manual_seed(queries)
+    module = torch.nn.Module().eval()
+    module.num_key_value_groups, module.is_causal = 2, True
+    query = torch.randn(1, 4, queries, 8, generator=generator)
+    key, value = (torch.randn(1, 2, keys, 8, generator=generator) for _ in range(2))
+    # SDPA's boolean mask for queries at the end of the cache; None where SDPA runs is_causal itself.
+    mask = torch.ones(queries, keys, dtype=torch.bool).tril(keys - queries)[None, None] if masked else None
+    expected, _ = sdpa_attention_forward(module, query, key, value, mask, scaling=8**-0.5)
+    out, _ = short_query_attention(module, query, key, value, mask, scaling=8**-0.5)
+    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)

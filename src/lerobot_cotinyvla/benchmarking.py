@@ -10,17 +10,19 @@ actions; with the schema it decodes far fewer steps.
 
 from __future__ import annotations
 
+import copy
 import json
 import platform
 import statistics
 import time
 from collections import deque
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 
-from .inference import frame_at
+from .inference import STAGES, ClosedLoopEngine, frame_at
 from .interventions import stack_frames
 from .modeling_cotinyvla import CoTinyVLAPolicy
 from .prepacked_linear import prepacked_linears, stock_linears
@@ -138,18 +140,11 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
-def run_loop(name: str, select_action, batches: list[dict], chunk_steps: int) -> tuple[LoopResult, list, list[float]]:
-    """Run the episode; the latency of every call, and of the calls where a chunk was due."""
-    actions, seconds = [], []
-    for step, batch in enumerate(batches):
-        started = time.perf_counter()
-        actions.append(select_action(batch))
-        seconds.append(time.perf_counter() - started)
-        if step % chunk_steps == 0:
-            print(f"{name}: chunk {step // chunk_steps + 1} took {seconds[-1]:.2f} s when due", flush=True)
+def loop_result(name: str, seconds: list[float], chunk_steps: int) -> LoopResult:
+    """Latencies of an episode's calls -> the chunk-due statistics (counts are filled in by the caller)."""
     due = seconds[::chunk_steps]
     steady = due[1:]
-    result = LoopResult(
+    return LoopResult(
         name=name,
         initial_chunk_s=due[0],
         steady_chunk_median_s=statistics.median(steady),
@@ -158,7 +153,6 @@ def run_loop(name: str, select_action, batches: list[dict], chunk_steps: int) ->
         forward_passes_per_steady_chunk=0.0,
         think_tokens_per_steady_chunk=0.0,
     )
-    return result, actions, seconds
 
 
 def synthetic_batches(policy: CoTinyVLAPolicy, steps: int, seed: int = 0) -> list[dict]:
@@ -179,16 +173,6 @@ def synthetic_batches(policy: CoTinyVLAPolicy, steps: int, seed: int = 0) -> lis
     return batches
 
 
-def run_straightforward(name: str, policy: CoTinyVLAPolicy, batches: list[dict]) -> tuple[LoopResult, list, list]:
-    """The straightforward loop over the episode: its result, actions and THINK ids per chunk."""
-    loop = StraightforwardLoop(policy)
-    result, actions, _ = run_loop(name, loop.select_action, batches, policy.config.n_action_steps)
-    steady = loop.records[1:]
-    result.forward_passes_per_steady_chunk = statistics.mean(r["forward_passes"] for r in steady)
-    result.think_tokens_per_steady_chunk = statistics.mean(len(r["think_ids"] or []) for r in steady)
-    return result, actions, [r["think_ids"] for r in loop.records]
-
-
 def speedups(base: LoopResult, results: dict[str, LoopResult]) -> dict[str, dict[str, float]]:
     return {
         name: {
@@ -206,61 +190,86 @@ def speedups(base: LoopResult, results: dict[str, LoopResult]) -> dict[str, dict
 def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     """Our engine (with and without the THINK schema) against the straightforward loop, same run.
 
-    The straightforward loop runs on stock `nn.Linear` calls, as the paper's code does. Where our
-    engine's prepacked CPU kernels are in effect (bfloat16 on the CPU) the loop runs a second time on
-    those kernels, so that the report also gives the ratios at equal kernels.
+    The paths take turns on every environment step, in alternating order, so that a machine's drift
+    in speed reaches all of them alike. The straightforward loop runs on stock `nn.Linear` calls, as
+    the paper's code does. Where our engine's prepacked CPU kernels are in effect (bfloat16 on the
+    CPU) a second straightforward loop runs on those kernels, so that the report also gives the
+    ratios at equal kernels.
     """
     config = policy.config
     steps = chunks * config.n_action_steps
     batches = synthetic_batches(policy, steps + 1)[:steps]
-    results, outputs, stages = {}, {}, {}
     prepacked = bool(prepacked_linears(policy)) and policy.model.dtype == torch.bfloat16 and config.device == "cpu"
+    loops = {"straightforward": StraightforwardLoop(policy)}
+    if prepacked:
+        loops["straightforward_prepacked"] = StraightforwardLoop(policy)
+    engines = {}
+    for name, constrained in (("engine", False), ("engine_schema", True)):
+        engine_config = copy.copy(config)
+        engine_config.constrained_think = constrained
+        engines[name] = ClosedLoopEngine(policy.model, engine_config)
+    own_engine = policy.engine
+
+    def engine_action(engine: ClosedLoopEngine):
+        def act(batch: dict) -> torch.Tensor:
+            policy.engine = engine  # through the policy's own entry point
+            return policy.select_action(batch)[0]
+
+        return act
+
+    paths = {name: loop.select_action for name, loop in loops.items()}
+    paths.update({name: engine_action(engine) for name, engine in engines.items()})
+    seconds: dict[str, list[float]] = {name: [] for name in paths}
+    outputs: dict[str, list[torch.Tensor]] = {name: [] for name in paths}
     with torch.no_grad():
-        with stock_linears(policy):
-            results["straightforward"], outputs["straightforward"], reference_thinks = run_straightforward(
-                "straightforward", policy, batches
-            )
-        if prepacked:
-            results["straightforward_prepacked"], prepacked_actions, prepacked_thinks = run_straightforward(
-                "straightforward_prepacked", policy, batches
-            )
-            prepacked_equal = prepacked_thinks == reference_thinks and torch.equal(
-                torch.stack(prepacked_actions), torch.stack(outputs["straightforward"])
-            )
-        for name, constrained in (("engine", False), ("engine_schema", True)):
-            policy.config.constrained_think = constrained
-            policy.reset()
-            results[name], outputs[name], _ = run_loop(
-                name, lambda b: policy.select_action(b)[0], batches, config.n_action_steps
-            )
-            records = policy.chunk_records[0]
-            results[name].forward_passes_per_steady_chunk = statistics.mean(r.forward_passes for r in records[1:])
-            results[name].think_tokens_per_steady_chunk = statistics.mean(len(r.think_ids or []) for r in records[1:])
-            stages[name] = {
-                k: statistics.median(r.stage_seconds[k] for r in records[1:]) for k in records[1].stage_seconds
-            }
-            stages[name]["streamed_frames_per_chunk"] = statistics.median(r.streamed_frame_seconds for r in records[1:])
-            if not constrained:
-                gaps = (torch.stack(outputs[name]) - torch.stack(outputs["straightforward"])).abs().amax(-1)
-                equality = {
-                    "same_think_tokens": [r.think_ids for r in records] == reference_thinks,
-                    "think_tokens_before_first_difference": [
-                        common_prefix(r.think_ids or [], ref or [])
-                        for r, ref in zip(records, reference_thinks, strict=True)
-                    ],
-                    "think_tokens": [len(ref or []) for ref in reference_thinks],
-                    "max_action_difference": float(gaps.max()),
-                    "first_chunk_max_action_difference": float(gaps[: config.n_action_steps].max()),
-                }
+        for step, batch in enumerate(batches):
+            order = list(paths) if step % 2 == 0 else list(reversed(paths))  # no path always goes first
+            for name in order:
+                act = paths[name]
+                with stock_linears(policy) if name == "straightforward" else nullcontext():
+                    started = time.perf_counter()
+                    outputs[name].append(act(batch))
+                    seconds[name].append(time.perf_counter() - started)
+            if step % config.n_action_steps == 0:
+                took = ", ".join(f"{name} {seconds[name][-1]:.2f} s" for name in paths)
+                print(f"chunk {step // config.n_action_steps + 1} when due: {took}", flush=True)
+    policy.engine = own_engine
+
+    results = {name: loop_result(name, seconds[name], config.n_action_steps) for name in paths}
+    thinks = {name: [r["think_ids"] for r in loop.records] for name, loop in loops.items()}
+    for name, loop in loops.items():
+        results[name].forward_passes_per_steady_chunk = statistics.mean(r["forward_passes"] for r in loop.records[1:])
+        results[name].think_tokens_per_steady_chunk = statistics.mean(len(t or []) for t in thinks[name][1:])
+    stages = {}
+    for name, engine in engines.items():
+        records = engine.episodes[0].chunks
+        thinks[name] = [r.think_ids for r in records]
+        results[name].forward_passes_per_steady_chunk = statistics.mean(r.forward_passes for r in records[1:])
+        results[name].think_tokens_per_steady_chunk = statistics.mean(len(t or []) for t in thinks[name][1:])
+        stages[name] = {stage: statistics.median(r.stage_seconds[stage] for r in records[1:]) for stage in STAGES}
+        stages[name]["streamed_frames_per_chunk"] = statistics.median(r.streamed_frame_seconds for r in records[1:])
+
+    reference = thinks["straightforward"]
+    gaps = (torch.stack(outputs["engine"]) - torch.stack(outputs["straightforward"])).abs().amax(-1)
     report = {
         "results": {name: asdict(r) for name, r in results.items()},
         "speedup_over_straightforward": speedups(results["straightforward"], results),
-        "engine_equals_straightforward": equality,
+        "engine_equals_straightforward": {
+            "same_think_tokens": thinks["engine"] == reference,
+            "think_tokens_before_first_difference": [
+                common_prefix(ours or [], ref or []) for ours, ref in zip(thinks["engine"], reference, strict=True)
+            ],
+            "think_tokens": [len(ref or []) for ref in reference],
+            "max_action_difference": float(gaps.max()),
+            "first_chunk_max_action_difference": float(gaps[: config.n_action_steps].max()),
+        },
         "steady_chunk_stage_seconds": stages,
     }
     if prepacked:
         report["speedup_at_equal_kernels"] = speedups(results["straightforward_prepacked"], results)
-        report["prepacked_kernels_give_identical_outputs"] = prepacked_equal
+        report["prepacked_kernels_give_identical_outputs"] = thinks["straightforward_prepacked"] == reference and (
+            torch.equal(torch.stack(outputs["straightforward_prepacked"]), torch.stack(outputs["straightforward"]))
+        )
     return report
 
 

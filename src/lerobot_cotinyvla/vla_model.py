@@ -15,6 +15,7 @@ from .hybrid_cache import enable_multi_token_continuation
 from .prepacked_linear import enable_prepacked_linears
 from .prompt_layout import PromptLayout
 from .reasoning import REASONING_SPECIAL_TOKENS
+from .short_query_attention import use_short_query_attention
 
 
 def two_layer_mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
@@ -55,6 +56,7 @@ class CoTinyVLAModel(nn.Module):
                 dtype=dtype,
             )
         enable_multi_token_continuation(self.backbone)
+        use_short_query_attention(self.backbone)
         text_config = self.backbone.config.text_config
         hidden = text_config.hidden_size
         tokenizer = self.processor.tokenizer
