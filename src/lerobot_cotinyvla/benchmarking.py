@@ -221,19 +221,21 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     paths.update({name: engine_action(engine) for name, engine in engines.items()})
     seconds: dict[str, list[float]] = {name: [] for name in paths}
     outputs: dict[str, list[torch.Tensor]] = {name: [] for name in paths}
-    with torch.no_grad():
-        for step, batch in enumerate(batches):
-            order = list(paths) if step % 2 == 0 else list(reversed(paths))  # no path always goes first
-            for name in order:
-                act = paths[name]
-                with stock_linears(policy) if name == "straightforward" else nullcontext():
-                    started = time.perf_counter()
-                    outputs[name].append(act(batch))
-                    seconds[name].append(time.perf_counter() - started)
-            if step % config.n_action_steps == 0:
-                took = ", ".join(f"{name} {seconds[name][-1]:.2f} s" for name in paths)
-                print(f"chunk {step // config.n_action_steps + 1} when due: {took}", flush=True)
-    policy.engine = own_engine
+    try:
+        with torch.no_grad():
+            for step, batch in enumerate(batches):
+                order = list(paths) if step % 2 == 0 else list(reversed(paths))  # no path always goes first
+                for name in order:
+                    act = paths[name]
+                    with stock_linears(policy) if name == "straightforward" else nullcontext():
+                        started = time.perf_counter()
+                        outputs[name].append(act(batch))
+                        seconds[name].append(time.perf_counter() - started)
+                if step % config.n_action_steps == 0:
+                    took = ", ".join(f"{name} {seconds[name][-1]:.2f} s" for name in paths)
+                    print(f"chunk {step // config.n_action_steps + 1} when due: {took}", flush=True)
+    finally:
+        policy.engine = own_engine
 
     results = {name: loop_result(name, seconds[name], config.n_action_steps) for name in paths}
     thinks = {name: [r["think_ids"] for r in loop.records] for name, loop in loops.items()}

@@ -18,7 +18,13 @@ from torch import nn
 
 
 def packing_supported() -> bool:
-    return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    """oneDNN with bfloat16 kernels, and the (private) torch ops that inductor's CPU freezing uses too."""
+    ops = ("_reorder_linear_weight", "_linear_pointwise", "_is_mkldnn_bf16_supported")
+    return (
+        torch.backends.mkldnn.is_available()
+        and all(hasattr(torch.ops.mkldnn, op) for op in ops)
+        and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    )
 
 
 class PrepackedLinear(nn.Linear):
