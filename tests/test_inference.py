@@ -78,15 +78,14 @@ def test_a_multi_token_append_continues_the_gated_deltanet_state(make_config, st
     monkeypatch.setattr(hybrid_cache, "SINGLE_CHUNK_MAX_TOKENS", single_chunk_max)
     policy, pre = build(make_config, stats)
     engine, layout = policy.engine, policy.model.layout
-    batch = training_batch(pre, raw_training_batch(batch_size=1))
-    images = (batch[PIXEL_VALUES][0].flatten(0, 1), batch[IMAGE_GRID_THW][0])
+    frames = [(b[PIXEL_VALUES][0], b[IMAGE_GRID_THW][0]) for b in (pre(env_observation(seed=i)) for i in range(8))]
     prefix = layout.episode_prefix(TASK).ids
     rest = layout.frame_segment(8, ["third", "wrist"]).ids + layout.text("Phase: step 1").ids
     with torch.no_grad():
         stream = Stream()
         engine.extend(stream, prefix)
-        appended = engine.extend(stream, rest, images=images)
-        whole = engine.extend(Stream(), prefix + rest, images=images)
+        appended = engine.extend(stream, rest, frames=frames)
+        whole = engine.extend(Stream(), prefix + rest, frames=frames)
     torch.testing.assert_close(appended[:, -1], whole[:, -1], atol=1e-4, rtol=1e-4)
 
 
@@ -121,6 +120,17 @@ def test_evaluation_chunk_equals_the_training_forward_on_the_same_stream(make_co
         hidden, _ = policy.model.hidden_states(inputs)
         trained = policy.model.action_chunk(hidden[:, -1])[0]
     torch.testing.assert_close(evaluated, trained, atol=1e-4, rtol=1e-4)
+
+
+def test_a_fresh_window_encodes_its_repeated_first_frame_once(make_config, stats):
+    policy, pre = build(make_config, stats, use_plan=False, use_think=False)
+    encoded = []
+    hook = policy.model.backbone.model.visual.register_forward_hook(
+        lambda module, args, kwargs, out: encoded.append(len(kwargs.get("grid_thw", args[-1]))), with_kwargs=True
+    )
+    policy.select_action(pre(env_observation()))  # the window: frame 1 in all 8 slots of both views
+    hook.remove()
+    assert encoded == [2]  # one pass over the two views of the one distinct frame, not 16 images
 
 
 def test_the_frame_window_rolls_one_step_per_call(make_config, stats):

@@ -228,26 +228,26 @@ class ClosedLoopEngine:
     def frame_at(self, episode: EpisodeState, step: int) -> Frame:
         return frame_at(episode.frames, episode.step, step)
 
-    def arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> tuple[list[int], tuple | None]:
-        """Ids and images of the window's frame pairs that have arrived and are not yet in its stream."""
+    def arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> tuple[list[int], list[Frame]]:
+        """Ids and frames of the window's frame pairs that have arrived and are not yet in its stream."""
         steps = self.window_steps_of(window.due_step)
         arrived = [i for i in range(window.frames_fed, len(steps)) if steps[i] <= episode.step]
         if not arrived:
-            return [], None
+            return [], []
         window.frames_fed = arrived[-1] + 1
         return self.frame_tokens([self.frame_at(episode, steps[i]) for i in arrived], first_index=arrived[0] + 1)
 
     def feed_arrived_frames(self, episode: EpisodeState, window: PendingWindow) -> None:
-        ids, images = self.arrived_frames(episode, window)
+        ids, frames = self.arrived_frames(episode, window)
         if ids:
-            self.extend(window.stream, ids, images=images)
+            self.extend(window.stream, ids, frames=frames)
 
-    def frame_tokens(self, frames: list[Frame], first_index: int) -> tuple[list[int], tuple]:
-        """Ids of history slots ``first_index``... with their images (patches, grids)."""
+    def frame_tokens(self, frames: list[Frame], first_index: int) -> tuple[list[int], list[Frame]]:
+        """Ids of history slots ``first_index``... with their frames."""
         ids = []
         for index in range(first_index, first_index + len(frames)):
             ids += self.model.layout.frame_step(index, self.config.view_names).ids
-        return ids, stack_frames(frames)
+        return ids, frames
 
     # Actions ---------------------------------------------------------------------------------------
 
@@ -286,10 +286,10 @@ class ClosedLoopEngine:
             if window is None or window.stream is None or window.due_step != episode.step:
                 window = PendingWindow(episode.step, episode.prefix.copy())
             if self.intervention.streams_frames:
-                frame_ids, images = self.arrived_frames(episode, window)
+                frame_ids, frames = self.arrived_frames(episode, window)
             else:
                 history = [self.frame_at(episode, step) for step in self.window_steps_of(episode.step)]
-                frame_ids, images = self.frame_tokens(self.intervention.history(history), first_index=1)
+                frame_ids, frames = self.frame_tokens(self.intervention.history(history), first_index=1)
             proprio = state[env_index : env_index + 1].to(self.device)
             chunk_ids = layout.chunk_prefix().ids + (
                 layout.think_span(None, target=False).ids if self.use_think else layout.query().ids
@@ -297,7 +297,7 @@ class ClosedLoopEngine:
 
         with self.timed_module(self.model.proprio_projector, timer, "projector"):
             # The frames that arrived with this observation go in the chunk segment's forward pass.
-            cursor = self.cursor(window.stream, proprio, timer, images)
+            cursor = self.cursor(window.stream, proprio, timer, frames)
             cursor.write(frame_ids + chunk_ids)
             think = None
             if self.use_think:
@@ -353,9 +353,9 @@ class ClosedLoopEngine:
                 hook.remove()
 
     def cursor(
-        self, stream: Stream, proprio: torch.Tensor | None, timer: StageTimer | None = None, images=None
+        self, stream: Stream, proprio: torch.Tensor | None, timer: StageTimer | None = None, frames=()
     ) -> StreamCursor:
-        """A cursor on ``stream``. Its first pass (the chunk segment's forward) carries ``images``; the
+        """A cursor on ``stream``. Its first pass (the chunk segment's forward) carries ``frames``; the
         passes after it and every logits projection are generation."""
 
         def timed(name: str):
@@ -365,7 +365,7 @@ class ClosedLoopEngine:
             first = cursor.forward_passes == 0
             state = proprio if self.model.layout.proprio_id in ids else None
             with timed("vision_language" if first else "generation"):
-                return self.extend(stream, ids, images=images if first else None, state=state)[:, -1]
+                return self.extend(stream, ids, frames=frames if first else (), state=state)[:, -1]
 
         def logits(hidden: torch.Tensor, token_ids: torch.Tensor | None) -> torch.Tensor:
             with timed("generation"):
@@ -420,24 +420,36 @@ class ClosedLoopEngine:
             return True
         return False
 
-    def extend(self, stream: Stream, ids: list[int], images=None, state=None) -> torch.Tensor:
-        """Append ``ids`` (with the images of their `<|image_pad|>` tokens) to ``stream``: (1, L, H).
+    def extend(self, stream: Stream, ids: list[int], frames: list[Frame] = (), state=None) -> torch.Tensor:
+        """Append ``ids`` (with the ``frames`` of their `<|image_pad|>` tokens) to ``stream``: (1, L, H).
 
         Rotary positions of the appended tokens are those of the same tokens in the whole sequence:
         Qwen3.5's positions continue from the stream's next free position, images included.
         """
         device = self.device
-        pixel_values, grid = (None, None) if images is None else (images[0].to(device), images[1].to(device))
-        inputs = StreamInputs(
-            input_ids=torch.tensor([ids], device=device),
-            attention_mask=None,
-            pixel_values=pixel_values,
-            image_grid_thw=grid,
-            state=state,
-        )
+        grid = stack_frames(frames)[1].to(device) if frames else None
+        inputs = StreamInputs(torch.tensor([ids], device=device), None, None, grid, state)
         positions = self.model.position_ids(inputs) + stream.next_position
         hidden, stream.cache = self.model.hidden_states(
-            inputs, position_ids=positions, past_key_values=stream.cache, use_cache=True
+            inputs,
+            position_ids=positions,
+            past_key_values=stream.cache,
+            use_cache=True,
+            image_features=self.frame_features(frames) if frames else None,
         )
         stream.next_position = int(positions.max()) + 1
         return hidden
+
+    def frame_features(self, frames: list[Frame]) -> torch.Tensor:
+        """Vision features of ``frames`` in order, each distinct frame encoded once.
+
+        A fresh episode's window repeats its first frame in every slot, and `repeat_last_frame` repeats
+        the newest one: the vision encoder runs once per frame object, not once per slot.
+        """
+        distinct = list({id(frame[0]): frame for frame in frames}.values())
+        patches, grid = stack_frames(distinct)
+        features = self.model.image_features(patches.to(self.device), grid.to(self.device))
+        merge = self.model.processor.image_processor.merge_size
+        sizes = [int(frame[1].prod(-1).sum()) // merge**2 for frame in distinct]
+        per_frame = dict(zip([id(frame[0]) for frame in distinct], features.split(sizes), strict=True))
+        return torch.cat([per_frame[id(frame[0])] for frame in frames])

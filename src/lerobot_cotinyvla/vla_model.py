@@ -128,21 +128,35 @@ class CoTinyVLAModel(nn.Module):
         position_ids: torch.Tensor | None = None,
         past_key_values: Cache | None = None,
         use_cache: bool = False,
+        image_features: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, Cache | None]:
-        """Final hidden states (B, L, H) of the backbone's language model, and its cache."""
+        """Final hidden states (B, L, H) of the backbone's language model, and its cache.
+
+        ``image_features`` (from `image_features`) replace the vision encoder's pass over ``pixel_values``.
+        """
         if position_ids is None:
             position_ids = self.position_ids(inputs)
-        pixel_values = None if inputs.pixel_values is None else inputs.pixel_values.to(self.dtype)
+        embeds = self.embed(inputs.input_ids, inputs.state)
+        pixel_values, image_grid_thw = inputs.pixel_values, inputs.image_grid_thw
+        if image_features is not None:  # computed by the caller: scattered where the backbone would put them
+            image_positions = (inputs.input_ids == self.layout.image_id).unsqueeze(-1)
+            embeds = embeds.masked_scatter(image_positions, image_features.to(embeds.dtype))
+            pixel_values, image_grid_thw = None, None
         outputs = self.backbone.model(
-            inputs_embeds=self.embed(inputs.input_ids, inputs.state),
+            inputs_embeds=embeds,
             attention_mask=inputs.attention_mask,
             position_ids=position_ids,
-            pixel_values=pixel_values,
-            image_grid_thw=inputs.image_grid_thw,
+            pixel_values=None if pixel_values is None else pixel_values.to(self.dtype),
+            image_grid_thw=image_grid_thw,
             past_key_values=past_key_values,
             use_cache=use_cache,
         )
         return outputs.last_hidden_state, outputs.past_key_values
+
+    def image_features(self, pixel_values: torch.Tensor, image_grid_thw: torch.Tensor) -> torch.Tensor:
+        """Vision-encoder outputs of the images, (image tokens, H), in the order of `<|image_pad|>` tokens."""
+        features = self.backbone.model.get_image_features(pixel_values.to(self.dtype), image_grid_thw, return_dict=True)
+        return torch.cat(features.pooler_output, dim=0)
 
     def reasoning_logits(self, hidden: torch.Tensor, token_ids: torch.Tensor | None = None) -> torch.Tensor:
         """Vocabulary logits (…, V) with the reasoning tokens' own output rows; only ``token_ids``'s when given."""
