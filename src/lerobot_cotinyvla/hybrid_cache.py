@@ -26,8 +26,8 @@ from transformers.models.qwen3_5.modeling_qwen3_5 import (
     torch_chunk_gated_delta_rule,
 )
 
-# Up to this length one triangular solve beats transformers' torch chunk rule: on the CPU it is 1.4x
-# faster at 125 tokens (a frame pair with its markers) and about even at 200.
+# Up to this length one triangular solve beats transformers' torch rules on the CPU: 1.3x at 125 tokens
+# (a frame pair with its markers), 2-4x at 5-64, about even at 200 (`benchmarks/kernels_cpu.py`).
 SINGLE_CHUNK_MAX_TOKENS = 160
 
 

@@ -1,11 +1,12 @@
 """oneDNN-prepacked weights for bfloat16 inference on the CPU.
 
 A decode step multiplies one token by every weight matrix, so its cost is reading the weights. On
-the CPU, `F.linear` reorders a bfloat16 weight into oneDNN's blocked layout on every call; keeping
-the reordered copy makes the step's matrix products about 1.5x faster (`cotinyvla bench`), with
-bit-identical results. The copy is made on the first gradient-free call and made again whenever the
-weight changes (an optimizer step, `load_state_dict`, a move), so training is unaffected. It costs
-one more copy of the weights in host memory (`prepack_cpu_linears=false` turns it off).
+the CPU, `F.linear` takes a bfloat16 weight in its plain layout on every call; a copy reordered
+once into oneDNN's blocked layout makes the step's matrix products about 1.5x faster
+(`benchmarks/kernels_cpu.py`), with bit-identical results. The copy is made on the first
+gradient-free call and made again whenever the weight changes (an optimizer step,
+`load_state_dict`, a move), so training is unaffected. It costs one more copy of the weights in
+host memory (`prepack_cpu_linears=false` turns it off).
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """Attention for short queries on the CPU: the plain matmul form instead of SDPA's CPU flash kernel.
 
 In the closed loop most attention calls have a few queries against a thousand cached keys: a decode
-step, a template phrase, a frame pair. There PyTorch's CPU flash-attention kernel costs 1.3x to 4x
-the plain matmul-softmax-matmul form, while for a long prefill it is the faster one. This attention
+step, a template phrase, a frame pair. There PyTorch's CPU flash-attention kernel (with transformers'
+copies of the grouped keys) costs 2x to 11x the plain matmul-softmax-matmul form
+(`benchmarks/kernels_cpu.py`), while for a long prefill it is the faster one. This attention
 implementation, registered with transformers under `NAME`, picks per call: the matmul form for
 inference calls on the CPU with up to `SHORT_QUERY_MAX_TOKENS` queries, SDPA otherwise (training,
 long prefills, GPUs). Masks are SDPA's boolean masks.
