@@ -50,8 +50,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
             constrained_think the THINK is decoded under its schema instead (template inserted, Gripper
             one of three values, Phase step one of the PLAN's) and each free slot is capped at
             max_think_slot_tokens.
-        prepack_cpu_linears: bfloat16 inference on the CPU keeps oneDNN-prepacked weights (about 1.5x
-            faster decode steps, one more copy of the weights in host memory).
+        prepack_cpu_linears: bfloat16 inference on the CPU keeps oneDNN-prepacked weights (a decode
+            step's weight products about 1.5x faster, one more copy of the weights in host memory).
         test_time_intervention / intervention_text: the paper's test-time interventions
             (`interventions.INTERVENTIONS`: empty_plan, given_plan, no_reasoning, repeat_last_frame,
             reverse_history, occlude_third, occlude_wrist, paraphrase, politeness).

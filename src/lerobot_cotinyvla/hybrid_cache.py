@@ -57,8 +57,9 @@ def single_chunk_gated_delta_rule(
     system = eye + (k_beta @ key.transpose(-1, -2) * pair_decay).tril(-1)
     solve = torch.linalg.solve_triangular(system, eye.expand_as(system), upper=False, unitriangular=True)
     state = initial_state.float()
-    new_values = solve @ (value * beta.unsqueeze(-1)) - solve @ (k_beta * decay.exp().unsqueeze(-1)) @ state
-    out = (query * decay.exp().unsqueeze(-1)) @ state + (query @ key.transpose(-1, -2) * pair_decay) @ new_values
+    from_start = decay.exp().unsqueeze(-1)  # decay of the initial state up to each token
+    new_values = solve @ (value * beta.unsqueeze(-1)) - solve @ (k_beta * from_start) @ state
+    out = (query * from_start) @ state + (query @ key.transpose(-1, -2) * pair_decay) @ new_values
     total = decay[..., -1:]
     key_to_end = key * (total - decay).exp().unsqueeze(-1)
     state = state * total.exp().unsqueeze(-1) + key_to_end.transpose(-1, -2) @ new_values

@@ -427,7 +427,7 @@ class ClosedLoopEngine:
         Qwen3.5's positions continue from the stream's next free position, images included.
         """
         device = self.device
-        grid = stack_frames(frames)[1].to(device) if frames else None
+        grid = torch.cat([frame_grid for _, frame_grid in frames]).to(device) if frames else None
         inputs = StreamInputs(torch.tensor([ids], device=device), None, None, grid, state)
         positions = self.model.position_ids(inputs) + stream.next_position
         hidden, stream.cache = self.model.hidden_states(
@@ -446,10 +446,10 @@ class ClosedLoopEngine:
         A fresh episode's window repeats its first frame in every slot, and `repeat_last_frame` repeats
         the newest one: the vision encoder runs once per frame object, not once per slot.
         """
-        distinct = list({id(frame[0]): frame for frame in frames}.values())
-        patches, grid = stack_frames(distinct)
+        distinct = {id(frame[0]): frame for frame in frames}
+        patches, grid = stack_frames(list(distinct.values()))
         features = self.model.image_features(patches.to(self.device), grid.to(self.device))
         merge = self.model.processor.image_processor.merge_size
-        sizes = [int(frame[1].prod(-1).sum()) // merge**2 for frame in distinct]
-        per_frame = dict(zip([id(frame[0]) for frame in distinct], features.split(sizes), strict=True))
+        sizes = [int(frame_grid.prod(-1).sum()) // merge**2 for _, frame_grid in distinct.values()]
+        per_frame = dict(zip(distinct, features.split(sizes), strict=True))
         return torch.cat([per_frame[id(frame[0])] for frame in frames])

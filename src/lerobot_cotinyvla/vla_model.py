@@ -92,11 +92,9 @@ class CoTinyVLAModel(nn.Module):
 
     def embed(self, input_ids: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """Token embeddings with the reasoning rows and the proprio soft token substituted."""
-        embeds = self.backbone.get_input_embeddings()(input_ids)
-        is_reasoning = input_ids.unsqueeze(-1) == self.reasoning_token_ids  # (B, L, n_reasoning)
-        if is_reasoning.any():
-            reasoning = is_reasoning.to(self.dtype) @ self.reasoning_embeddings  # (B, L, H)
-            embeds = torch.where(is_reasoning.any(-1, keepdim=True), reasoning, embeds)
+        embeds = self.with_reasoning_rows(
+            input_ids, self.backbone.get_input_embeddings()(input_ids), self.reasoning_embeddings
+        )
         proprio_positions = input_ids == self.layout.proprio_id
         if proprio_positions.any():
             if state is None:
@@ -107,6 +105,15 @@ class CoTinyVLAModel(nn.Module):
                 raise ValueError(f"each stream needs exactly one <|proprio|> token, got {counts.tolist()}")
             embeds = torch.where(proprio_positions.unsqueeze(-1), proprio.unsqueeze(1), embeds)
         return embeds
+
+    def with_reasoning_rows(
+        self, token_ids: torch.Tensor, rows: torch.Tensor, reasoning_rows: torch.Tensor
+    ) -> torch.Tensor:
+        """``rows`` (…, H), one per token id, with the reasoning tokens' rows taken from ``reasoning_rows``."""
+        is_reasoning = token_ids.unsqueeze(-1) == self.reasoning_token_ids  # (…, n_reasoning)
+        if not is_reasoning.any():
+            return rows
+        return torch.where(is_reasoning.any(-1, keepdim=True), is_reasoning.to(rows.dtype) @ reasoning_rows, rows)
 
     def position_ids(self, inputs: StreamInputs) -> torch.Tensor:
         """Qwen3.5's multimodal rotary positions, (3, B, L)."""
@@ -137,16 +144,17 @@ class CoTinyVLAModel(nn.Module):
         if position_ids is None:
             position_ids = self.position_ids(inputs)
         embeds = self.embed(inputs.input_ids, inputs.state)
-        pixel_values, image_grid_thw = inputs.pixel_values, inputs.image_grid_thw
+        pixel_values = None if inputs.pixel_values is None else inputs.pixel_values.to(self.dtype)
+        image_grid_thw = inputs.image_grid_thw
         if image_features is not None:  # computed by the caller: scattered where the backbone would put them
             image_positions = (inputs.input_ids == self.layout.image_id).unsqueeze(-1)
             embeds = embeds.masked_scatter(image_positions, image_features.to(embeds.dtype))
-            pixel_values, image_grid_thw = None, None
+            pixel_values = image_grid_thw = None
         outputs = self.backbone.model(
             inputs_embeds=embeds,
             attention_mask=inputs.attention_mask,
             position_ids=position_ids,
-            pixel_values=None if pixel_values is None else pixel_values.to(self.dtype),
+            pixel_values=pixel_values,
             image_grid_thw=image_grid_thw,
             past_key_values=past_key_values,
             use_cache=use_cache,
@@ -162,12 +170,7 @@ class CoTinyVLAModel(nn.Module):
         """Vocabulary logits (…, V) with the reasoning tokens' own output rows; only ``token_ids``'s when given."""
         output_rows = self.reasoning_embeddings if self.reasoning_output is None else self.reasoning_output
         if token_ids is not None:
-            rows = self.backbone.lm_head.weight[token_ids]
-            is_reasoning = token_ids.unsqueeze(-1) == self.reasoning_token_ids
-            if is_reasoning.any():
-                reasoning = is_reasoning.to(rows.dtype) @ output_rows
-                rows = torch.where(is_reasoning.any(-1, keepdim=True), reasoning, rows)
-            return hidden @ rows.T
+            return hidden @ self.with_reasoning_rows(token_ids, self.backbone.lm_head.weight[token_ids], output_rows).T
         logits = self.backbone.lm_head(hidden)
         return logits.index_copy(-1, self.reasoning_token_ids, hidden @ output_rows.T)
 
