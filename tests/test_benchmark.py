@@ -7,7 +7,7 @@ from lerobot_cotinyvla.benchmarking import bench_policy, closed_loop_benchmark, 
 
 def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, tmp_path):
     policy = bench_policy("tiny", "float32", "cpu", str(tiny_backbone), image_size=64)
-    loop = closed_loop_benchmark(policy, chunks=2)
+    loop = closed_loop_benchmark(policy, chunks=2, compile_backend="eager")
     assert loop["engine_equals_straightforward"]["same_think_tokens"]
     assert loop["engine_equals_straightforward"]["max_action_difference"] < 1e-4
     results = loop["results"]
@@ -24,6 +24,14 @@ def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, t
     )
     assert json.loads(json_path.read_text())["closed_loop"]["results"].keys() == results.keys()
     assert "| engine_schema |" in md_path.read_text()
+    # Compiled generation passes, warmed up on an episode of their own, decode the same THINKs.
+    compiled = loop["compiled_generation"]
+    assert compiled["same_think_tokens_as_engine_schema"] and compiled["max_action_difference"] < 1e-5
+    assert compiled["compile_warmup_s"] > 0 and "engine_schema_compiled" in loop["speedup_over_straightforward"]
+    assert (
+        results["engine_schema_compiled"]["forward_passes_per_steady_chunk"]
+        == (results["engine_schema"]["forward_passes_per_steady_chunk"])
+    )
 
 
 def test_a_bfloat16_cpu_run_also_reports_ratios_at_equal_kernels(tiny_backbone, tmp_path):

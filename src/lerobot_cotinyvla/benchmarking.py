@@ -124,6 +124,7 @@ class LoopResult:
     seconds_per_8_steps: float
     forward_passes_per_steady_chunk: float
     think_tokens_per_steady_chunk: float
+    peak_memory_gib: float | None  # CUDA only: the most memory allocated during any call
 
 
 def common_prefix(a: list[int], b: list[int]) -> int:
@@ -140,7 +141,7 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
-def loop_result(name: str, seconds: list[float], chunk_steps: int) -> LoopResult:
+def loop_result(name: str, seconds: list[float], chunk_steps: int, peak_bytes: int | None) -> LoopResult:
     """Latencies of an episode's calls -> the chunk-due statistics (counts are filled in by the caller)."""
     due = seconds[::chunk_steps]
     steady = due[1:]
@@ -152,6 +153,7 @@ def loop_result(name: str, seconds: list[float], chunk_steps: int) -> LoopResult
         seconds_per_8_steps=sum(seconds[chunk_steps:]) / (len(seconds) - chunk_steps) * 8,
         forward_passes_per_steady_chunk=0.0,
         think_tokens_per_steady_chunk=0.0,
+        peak_memory_gib=None if peak_bytes is None else peak_bytes / 2**30,
     )
 
 
@@ -187,7 +189,7 @@ def speedups(base: LoopResult, results: dict[str, LoopResult]) -> dict[str, dict
     }
 
 
-def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
+def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4, compile_backend: str | None = None) -> dict:
     """Our engine (with and without the THINK schema) against the straightforward loop, same run.
 
     The paths take turns on every environment step, in alternating order, so that a machine's drift
@@ -195,6 +197,11 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     the paper's code does. Where our engine's prepacked CPU kernels are in effect (bfloat16 on the
     CPU) a second straightforward loop runs on those kernels, so that the report also gives the
     ratios at equal kernels.
+
+    With ``compile_backend``, the schema engine also runs with its generation passes compiled
+    (`generation_graphs.py`) as "engine_schema_compiled". It is warmed up first on a separate
+    episode of two chunks, so that compiling (reported as ``compile_warmup_s``) stays out of the
+    measured latencies.
     """
     config = policy.config
     steps = chunks * config.n_action_steps
@@ -208,7 +215,12 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
         engine_config = copy.copy(config)
         engine_config.constrained_think = constrained
         engines[name] = ClosedLoopEngine(policy.model, engine_config)
+    if compile_backend:
+        engine_config = copy.copy(config)
+        engine_config.compile_generation, engine_config.compile_backend = True, compile_backend
+        engines["engine_schema_compiled"] = ClosedLoopEngine(policy.model, engine_config)
     own_engine = policy.engine
+    cuda = policy.model.reasoning_embeddings.device.type == "cuda"
 
     def engine_action(engine: ClosedLoopEngine):
         def act(batch: dict) -> torch.Tensor:
@@ -221,15 +233,30 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     paths.update({name: engine_action(engine) for name, engine in engines.items()})
     seconds: dict[str, list[float]] = {name: [] for name in paths}
     outputs: dict[str, list[torch.Tensor]] = {name: [] for name in paths}
+    peaks: dict[str, int | None] = {name: 0 if cuda else None for name in paths}
+    warmup_s = None
     try:
         with torch.no_grad():
+            if compile_backend:
+                started = time.perf_counter()
+                for batch in batches[: config.n_action_steps + 1]:
+                    paths["engine_schema_compiled"](batch)
+                engines["engine_schema_compiled"].reset()
+                engines["engine_schema_compiled"].finished.clear()
+                warmup_s = time.perf_counter() - started
             for step, batch in enumerate(batches):
                 order = list(paths) if step % 2 == 0 else list(reversed(paths))  # no path always goes first
                 for name in order:
                     act = paths[name]
                     with stock_linears(policy) if name == "straightforward" else nullcontext():
+                        if cuda:
+                            torch.cuda.synchronize()
+                            torch.cuda.reset_peak_memory_stats()
                         started = time.perf_counter()
                         outputs[name].append(act(batch))
+                        if cuda:
+                            torch.cuda.synchronize()
+                            peaks[name] = max(peaks[name], torch.cuda.max_memory_allocated())
                         seconds[name].append(time.perf_counter() - started)
                 if step % config.n_action_steps == 0:
                     took = ", ".join(f"{name} {seconds[name][-1]:.2f} s" for name in paths)
@@ -237,7 +264,7 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
     finally:
         policy.engine = own_engine
 
-    results = {name: loop_result(name, seconds[name], config.n_action_steps) for name in paths}
+    results = {name: loop_result(name, seconds[name], config.n_action_steps, peaks[name]) for name in paths}
     thinks = {name: [r["think_ids"] for r in loop.records] for name, loop in loops.items()}
     for name, loop in loops.items():
         results[name].forward_passes_per_steady_chunk = statistics.mean(r["forward_passes"] for r in loop.records[1:])
@@ -267,6 +294,14 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4) -> dict:
         },
         "steady_chunk_stage_seconds": stages,
     }
+    if compile_backend:
+        compiled = torch.stack(outputs["engine_schema_compiled"]) - torch.stack(outputs["engine_schema"])
+        report["compiled_generation"] = {
+            "backend": compile_backend,
+            "compile_warmup_s": warmup_s,
+            "same_think_tokens_as_engine_schema": thinks["engine_schema_compiled"] == thinks["engine_schema"],
+            "max_action_difference": float(compiled.abs().max()),
+        }
     if prepacked:
         report["speedup_at_equal_kernels"] = speedups(results["straightforward_prepacked"], results)
         report["prepacked_kernels_give_identical_outputs"] = thinks["straightforward_prepacked"] == reference and (
@@ -357,12 +392,14 @@ def markdown(report: dict) -> str:
     loop = report.get("closed_loop")
     if loop:
         lines += table(
-            ["path", "initial chunk s", "steady chunk median s", "p95 s", "s per 8 steps", "passes / chunk", "THINK"],
+            ["path", "initial chunk s", "steady chunk median s", "p95 s", "s per 8 steps", "passes / chunk", "THINK"]
+            + ["peak GiB"],
             [
                 [r["name"]]
                 + [f"{r[k]:.3f}" for k in ("initial_chunk_s", "steady_chunk_median_s", "steady_chunk_p95_s")]
                 + [f"{r['seconds_per_8_steps']:.3f}", f"{r['forward_passes_per_steady_chunk']:.1f}"]
                 + [f"{r['think_tokens_per_steady_chunk']:.1f}"]
+                + ["n/a (CPU)" if r["peak_memory_gib"] is None else f"{r['peak_memory_gib']:.2f}"]
                 for r in loop["results"].values()
             ],
         )
@@ -395,6 +432,14 @@ def markdown(report: dict) -> str:
             lines.append(
                 "Straightforward on prepacked vs stock kernels: identical THINK tokens and actions "
                 f"{loop['prepacked_kernels_give_identical_outputs']}."
+            )
+        compiled = loop.get("compiled_generation")
+        if compiled:
+            lines.append(
+                f"Compiled generation passes ({compiled['backend']}, warm-up with compilation "
+                f"{compiled['compile_warmup_s']:.1f} s) vs engine_schema: same THINK tokens "
+                f"{compiled['same_think_tokens_as_engine_schema']}, max action difference "
+                f"{compiled['max_action_difference']:.2e}."
             )
     profile = report.get("forward_profile")
     if profile:

@@ -187,6 +187,9 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--chunks", type=int, default=4, help="chunks per episode (the first is the initial one)")
     parser.add_argument("--backbone", help="processor/tokenizer folder (default: a tiny one written to a temp dir)")
     parser.add_argument("--threads", type=int, help="torch CPU threads")
+    parser.add_argument(
+        "--compile-backend", help="also run the schema engine with compiled generation passes (e.g. inductor)"
+    )
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--name", help="result file name (default MODEL_DTYPE_DEVICE)")
     parser.set_defaults(run=_bench)
@@ -216,7 +219,7 @@ def _bench(args: argparse.Namespace) -> None:
     report = {"model": args.model, "dtype": args.dtype, "environment": environment()}
     if "loop" in args.what:
         policy = bench_policy(args.model, args.dtype, args.device, backbone)
-        report["closed_loop"] = closed_loop_benchmark(policy, chunks=args.chunks)
+        report["closed_loop"] = closed_loop_benchmark(policy, chunks=args.chunks, compile_backend=args.compile_backend)
     if "profile" in args.what:
         report["forward_profile"] = forward_profile(
             lambda **kw: bench_policy(args.model, args.dtype, args.device, backbone, **kw)

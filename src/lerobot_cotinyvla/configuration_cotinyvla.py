@@ -52,6 +52,11 @@ class CoTinyVLAConfig(PreTrainedConfig):
             max_think_slot_tokens.
         prepack_cpu_linears: bfloat16 inference on the CPU keeps oneDNN-prepacked weights (a decode
             step's weight products about 1.5x faster, one more copy of the weights in host memory).
+        compile_generation / compile_backend / static_cache_tokens: run every generation pass (each
+            pass of a chunk or a PLAN after its first) through `torch.compile` on one static cache of
+            static_cache_tokens tokens (`generation_graphs.py`). On CUDA the "inductor" backend replays
+            CUDA graphs ("reduce-overhead"), which removes the kernel-launch overhead that dominates a
+            one-token pass; the first chunk pays the compilation. Off by default.
         test_time_intervention / intervention_text: the paper's test-time interventions
             (`interventions.INTERVENTIONS`: empty_plan, given_plan, no_reasoning, repeat_last_frame,
             reverse_history, occlude_third, occlude_wrist, paraphrase, politeness).
@@ -105,6 +110,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
     constrained_think: bool = True
     max_think_slot_tokens: int = 16
     prepack_cpu_linears: bool = True
+    compile_generation: bool = False
+    compile_backend: str = "inductor"
+    static_cache_tokens: int = 2048
     test_time_intervention: str = "none"
     intervention_text: str | None = None
 
@@ -146,6 +154,17 @@ class CoTinyVLAConfig(PreTrainedConfig):
             )
         if self.max_think_slot_tokens < 1:
             raise ValueError(f"max_think_slot_tokens: expected at least 1, got {self.max_think_slot_tokens}")
+        if self.compile_generation:
+            import torch._dynamo
+
+            backends = torch._dynamo.list_backends(exclude_tags=())
+            if self.compile_backend not in backends:
+                raise ValueError(
+                    f"compile_backend: expected one of torch.compile's backends {backends}, got "
+                    f"{self.compile_backend!r}"
+                )
+            if self.static_cache_tokens < 1:
+                raise ValueError(f"static_cache_tokens: expected at least 1, got {self.static_cache_tokens}")
         Intervention(self.test_time_intervention, self.intervention_text)  # validates the names
         self.frame_stride_in_dataset_frames  # noqa: B018  (validates frame_stride against the fps)
 

@@ -28,6 +28,7 @@ from transformers.cache_utils import Cache
 
 from .configuration_cotinyvla import CoTinyVLAConfig
 from .decoding import SchemaThinkDecoder, Span, StreamCursor, greedy_span
+from .generation_graphs import GenerationGraphs
 from .interventions import Frame, Intervention, stack_frames
 from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
 from .reasoning import ReasoningFormatError, parse_plan, parse_think
@@ -67,14 +68,15 @@ class ChunkRecord:
 
 @dataclass
 class Stream:
-    """A cached token stream: the backbone cache and the next free rotary position."""
+    """A cached token stream: the backbone cache, the next free rotary position, the tokens it holds."""
 
-    cache: Cache | None = None
+    cache: Cache | None = None  # None: a dynamic cache, made by the first pass
     next_position: int = 0
+    tokens: int = 0
 
     def copy(self) -> Stream:
         """An independent copy: a cached episode prefix stays intact while a chunk extends its copy."""
-        return Stream(copy.deepcopy(self.cache), self.next_position)
+        return Stream(copy.deepcopy(self.cache), self.next_position, self.tokens)
 
 
 @dataclass
@@ -166,6 +168,7 @@ class ClosedLoopEngine:
         self.use_think = config.use_think and not self.intervention.removes_reasoning
         self.window_steps = (config.frames_per_view - 1) * config.frame_stride + 1
         self.think_decoder = SchemaThinkDecoder(model.layout, config.max_think_slot_tokens)
+        self.graphs = GenerationGraphs(model, config) if config.compile_generation else None
         self.episodes: list[EpisodeState] = []
         self.finished: list[list[ChunkRecord]] = []  # chunk records of the episodes ended by reset()
         self._black_patches: torch.Tensor | None = None
@@ -285,6 +288,7 @@ class ClosedLoopEngine:
             episode.next_window = None
             if window is None or window.stream is None or window.due_step != episode.step:
                 window = PendingWindow(episode.step, episode.prefix.copy())
+            stream = self.working_stream(window.stream)
             if self.intervention.streams_frames:
                 frame_ids, frames = self.arrived_frames(episode, window)
             else:
@@ -297,7 +301,7 @@ class ClosedLoopEngine:
 
         with self.timed_module(self.model.proprio_projector, timer, "projector"):
             # The frames that arrived with this observation go in the chunk segment's forward pass.
-            cursor = self.cursor(window.stream, proprio, timer, frames)
+            cursor = self.cursor(stream, proprio, timer, frames)
             cursor.write(frame_ids + chunk_ids)
             think = None
             if self.use_think:
@@ -361,10 +365,14 @@ class ClosedLoopEngine:
         def timed(name: str):
             return timer.stage(name) if timer else nullcontext()
 
+        compiled = self.graphs is not None and stream.cache is self.graphs.workspace
+
         def advance(ids: list[int]) -> torch.Tensor:
             first = cursor.forward_passes == 0
             state = proprio if self.model.layout.proprio_id in ids else None
             with timed("vision_language" if first else "generation"):
+                if compiled and not first:
+                    return self.extend_compiled(stream, ids)[:, -1]
                 return self.extend(stream, ids, frames=frames if first else (), state=state)[:, -1]
 
         def logits(hidden: torch.Tensor, token_ids: torch.Tensor | None) -> torch.Tensor:
@@ -383,8 +391,8 @@ class ClosedLoopEngine:
         instruction = self.intervention.instruction(task)
         episode.task, episode.instruction = task, instruction
         episode.plan_text, episode.plan_ids, episode.plan_steps, episode.plan_malformed = None, None, None, False
-        episode.prefix = Stream()
-        cursor = self.cursor(episode.prefix, None)
+        stream = self.working_stream(self.new_stream())
+        cursor = self.cursor(stream, None)
         cursor.write(layout.episode_prefix(instruction).ids)
         plan = Span([], truncated=False)
         if self.use_plan:
@@ -404,7 +412,18 @@ class ClosedLoopEngine:
                 except ReasoningFormatError:
                     episode.plan_malformed = True
         cursor.flush()
+        episode.prefix = stream.copy() if self.graphs else stream  # the workspace serves the next pass
         return plan, cursor.forward_passes
+
+    def new_stream(self) -> Stream:
+        """An empty stream: on a static cache when generation passes are compiled."""
+        return Stream(self.graphs.new_cache() if self.graphs else None)
+
+    def working_stream(self, stream: Stream) -> Stream:
+        """The stream to decode on: ``stream`` itself, or the compiled passes' workspace holding a copy."""
+        if self.graphs is None:
+            return stream
+        return Stream(self.graphs.load(stream.cache), stream.next_position, stream.tokens)
 
     def decode_think(self, cursor: StreamCursor, plan_steps: int | None) -> Span:
         if not self.config.constrained_think:
@@ -426,6 +445,7 @@ class ClosedLoopEngine:
         Rotary positions of the appended tokens are those of the same tokens in the whole sequence:
         Qwen3.5's positions continue from the stream's next free position, images included.
         """
+        self.check_capacity(stream, ids)
         device = self.device
         grid = torch.cat([frame_grid for _, frame_grid in frames]).to(device) if frames else None
         inputs = StreamInputs(torch.tensor([ids], device=device), None, None, grid, state)
@@ -438,7 +458,25 @@ class ClosedLoopEngine:
             image_features=self.frame_features(frames) if frames else None,
         )
         stream.next_position = int(positions.max()) + 1
+        stream.tokens += len(ids)
         return hidden
+
+    def extend_compiled(self, stream: Stream, ids: list[int]) -> torch.Tensor:
+        """`extend` for text tokens on the workspace, through the compiled language-model pass: (1, L, H)."""
+        self.check_capacity(stream, ids)
+        input_ids = torch.tensor([ids], device=self.device)
+        positions = torch.arange(stream.next_position, stream.next_position + len(ids), device=self.device)
+        hidden = self.graphs.hidden_states(self.model.embed(input_ids), positions.view(1, 1, -1).expand(3, 1, -1))
+        stream.next_position += len(ids)
+        stream.tokens += len(ids)
+        return hidden
+
+    def check_capacity(self, stream: Stream, ids: list[int]) -> None:
+        if self.graphs is not None and stream.tokens + len(ids) > self.graphs.max_tokens:
+            raise ValueError(
+                f"static_cache_tokens: the stream needs {stream.tokens + len(ids)} tokens, the static cache holds "
+                f"{self.graphs.max_tokens}; raise --policy.static_cache_tokens"
+            )
 
     def frame_features(self, frames: list[Frame]) -> torch.Tensor:
         """Vision features of ``frames`` in order, each distinct frame encoded once.

@@ -3,7 +3,9 @@
 A decode step multiplies one token by every weight matrix, so its cost is reading the weights. On
 the CPU, `F.linear` takes a bfloat16 weight in its plain layout on every call; a copy reordered
 once into oneDNN's blocked layout makes the step's matrix products about 1.5x faster
-(`benchmarks/kernels_cpu.py`), with bit-identical results. The copy is made on the first
+(`benchmarks/kernels_cpu.py`). Results are bit-identical at the full-size model's shapes; at some
+small shapes (the tiny model's 64x64 projections) a product can differ by one bfloat16 rounding
+step. The copy is made on the first
 gradient-free call and made again whenever the weight changes (an optimizer step,
 `load_state_dict`, a move), so training is unaffected. It costs one more copy of the weights in
 host memory (`prepack_cpu_linears=false` turns it off).
@@ -40,6 +42,7 @@ class PrepackedLinear(nn.Linear):
         bf16 = torch.bfloat16
         return (
             not torch.is_grad_enabled()
+            and not torch.compiler.is_compiling()  # the cached oneDNN copy is eager-only state
             and input.device.type == "cpu"
             and input.dtype == self.weight.dtype == bf16
             and (self.bias is None or self.bias.dtype == bf16)

@@ -1,0 +1,86 @@
+"""Generation passes compiled on one static cache: CUDA graphs for the decode passes on a GPU.
+
+A one-token pass of the 0.9B model reads its weights in about 0.5 ms on an H100, but eager PyTorch
+issues it as about a thousand small kernels from Python, which costs several times that.
+`torch.compile` with ``mode="reduce-overhead"`` records the pass once as a CUDA graph and replays it,
+and a recorded graph replays on the tensors it was recorded on. Every generation pass (each pass of
+a chunk or an episode prefix after its first) therefore runs on one workspace: a transformers
+`StaticCache` (attention keys and values preallocated to ``static_cache_tokens``, the Gated DeltaNet
+states) whose tensors never move. The stream a chunk extends is copied into it in place, and an
+episode prefix is copied out of it once its PLAN is written. First passes stay eager: they carry the
+frames or the instruction, and are compute-bound.
+
+Compiling traces the same code as the eager path, through the same continuing Gated DeltaNet layer;
+the traced graph has no graph breaks (``fullgraph=True``) and the outputs equal the eager engine's
+(tested on the CPU with the ``eager`` backend, which traces without generating code).
+"""
+
+from __future__ import annotations
+
+import torch
+from transformers.cache_utils import LinearAttentionLayer, StaticCache, StaticLayer
+
+from .configuration_cotinyvla import CoTinyVLAConfig
+from .vla_model import CoTinyVLAModel
+
+
+def copy_static_cache_(target: StaticCache, source: StaticCache) -> None:
+    """Make ``target`` hold ``source``'s contents, in place: ``target``'s tensors keep their addresses."""
+    for into, layer in zip(target.layers, source.layers, strict=True):
+        if isinstance(layer, StaticLayer):
+            if not layer.is_initialized:  # an empty stream
+                into.reset()
+                continue
+            if not into.is_initialized:
+                into.lazy_initialization(layer.keys, layer.values)
+            into.keys.copy_(layer.keys)
+            into.values.copy_(layer.values)
+            into.cumulative_length.copy_(layer.cumulative_length)
+        elif isinstance(layer, LinearAttentionLayer):
+            if layer.conv_states is None or layer.recurrent_states is None:  # an empty stream
+                into.reset()
+                continue
+            if into.conv_states is None:
+                into.lazy_initialization(conv_states=layer.conv_states)
+                into.lazy_initialization(recurrent_states=layer.recurrent_states)
+            into.conv_states.copy_(layer.conv_states)
+            into.recurrent_states.copy_(layer.recurrent_states)
+            into.has_previous_state = layer.has_previous_state
+        else:
+            raise TypeError(f"cannot copy a {type(layer).__name__} cache layer in place")
+
+
+class GenerationGraphs:
+    """The workspace cache that generation passes run on, and the compiled language-model pass."""
+
+    def __init__(self, model: CoTinyVLAModel, config: CoTinyVLAConfig):
+        self.model = model
+        self.max_tokens = config.static_cache_tokens
+        # On CUDA, inductor's "reduce-overhead" mode replays CUDA graphs; other backends take no mode.
+        cuda_graphs = config.compile_backend == "inductor" and config.device.startswith("cuda")
+        self.language_model_pass = torch.compile(
+            self._language_model_pass,
+            backend=config.compile_backend,
+            mode="reduce-overhead" if cuda_graphs else None,
+            fullgraph=True,
+        )
+        self.workspace = self.new_cache()
+
+    def new_cache(self) -> StaticCache:
+        """An empty static cache of the workspace's size (streams that are loaded into the workspace)."""
+        return StaticCache(config=self.model.backbone.config, max_cache_len=self.max_tokens)
+
+    def load(self, cache: StaticCache) -> StaticCache:
+        """The workspace, holding a copy of ``cache`` (from `new_cache`)."""
+        copy_static_cache_(self.workspace, cache)
+        return self.workspace
+
+    def hidden_states(self, embeds: torch.Tensor, position_ids: torch.Tensor) -> torch.Tensor:
+        """The language model's final hidden states (1, L, H) for ``embeds`` appended to the workspace."""
+        torch.compiler.cudagraph_mark_step_begin()  # the previous replay's outputs may be overwritten
+        return self.language_model_pass(embeds, position_ids, self.workspace).clone()
+
+    def _language_model_pass(self, embeds: torch.Tensor, position_ids: torch.Tensor, cache: StaticCache):
+        language_model = self.model.backbone.model.language_model
+        output = language_model(inputs_embeds=embeds, position_ids=position_ids, past_key_values=cache, use_cache=True)
+        return output.last_hidden_state
