@@ -75,6 +75,9 @@ def test_policy_returns_valid_actions_for_libero_observations(libero_policy):
 @pytest.mark.parametrize("batch_size", [1, 2])
 def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_policy, tmp_path, batch_size):
     *_, folder = libero_policy
+    # The batched run also compiles its generation passes (traced by the eager backend on the CPU),
+    # under lerobot-eval's inference mode.
+    compiled = ["--policy.compile_generation=true", "--policy.compile_backend=eager"] if batch_size > 1 else []
     prepare_libero()
     command = [
         str(Path(sys.executable).with_name("lerobot-eval")),
@@ -90,6 +93,7 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
         f"--eval.batch_size={batch_size}",
         "--policy.test_time_intervention=occlude_wrist",  # intervention fields reach the policy from the CLI
         f"--output_dir={tmp_path / 'eval'}",
+        *compiled,
     ]
     result = subprocess.run(
         command, capture_output=True, text=True, timeout=900, env=dict(os.environ, HF_HUB_OFFLINE="1")
@@ -97,3 +101,6 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
     assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == batch_size
+    assert ("generation passes compile with torch.compile(backend='eager')" in result.stdout + result.stderr) == (
+        bool(compiled)
+    )

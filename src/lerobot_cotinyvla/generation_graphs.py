@@ -17,11 +17,15 @@ the traced graph has no graph breaks (``fullgraph=True``) and the outputs equal 
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from transformers.cache_utils import LinearAttentionLayer, StaticCache, StaticLayer
 
 from .configuration_cotinyvla import CoTinyVLAConfig
 from .vla_model import CoTinyVLAModel
+
+logger = logging.getLogger(__name__)
 
 
 def copy_static_cache_(target: StaticCache, source: StaticCache) -> None:
@@ -65,6 +69,13 @@ class GenerationGraphs:
             fullgraph=True,
         )
         self.workspace = self.new_cache()
+        logger.info(
+            "generation passes compile with torch.compile(backend=%r%s) on a static cache of %d tokens; "
+            "the first chunk pays the compilation",
+            config.compile_backend,
+            ', mode="reduce-overhead"' if cuda_graphs else "",
+            self.max_tokens,
+        )
 
     def new_cache(self) -> StaticCache:
         """An empty static cache of the workspace's size (streams that are loaded into the workspace)."""

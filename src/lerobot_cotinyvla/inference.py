@@ -465,8 +465,9 @@ class ClosedLoopEngine:
         """`extend` for text tokens on the workspace, through the compiled language-model pass: (1, L, H)."""
         self.check_capacity(stream, ids)
         input_ids = torch.tensor([ids], device=self.device)
+        # (3, 1, L) and contiguous: a CUDA graph copies its inputs into recorded buffers of the same strides.
         positions = torch.arange(stream.next_position, stream.next_position + len(ids), device=self.device)
-        hidden = self.graphs.hidden_states(self.model.embed(input_ids), positions.view(1, 1, -1).expand(3, 1, -1))
+        hidden = self.graphs.hidden_states(self.model.embed(input_ids), positions.repeat(3, 1, 1))
         stream.next_position += len(ids)
         stream.tokens += len(ids)
         return hidden

@@ -5,10 +5,10 @@ the CPU, `F.linear` takes a bfloat16 weight in its plain layout on every call; a
 once into oneDNN's blocked layout makes the step's matrix products about 1.5x faster
 (`benchmarks/kernels_cpu.py`). Results are bit-identical at the full-size model's shapes; at some
 small shapes (the tiny model's 64x64 projections) a product can differ by one bfloat16 rounding
-step. The copy is made on the first
-gradient-free call and made again whenever the weight changes (an optimizer step,
-`load_state_dict`, a move), so training is unaffected. It costs one more copy of the weights in
-host memory (`prepack_cpu_linears=false` turns it off).
+step. The copy is made on the first gradient-free call and made again whenever the weight changes
+(an optimizer step, `load_state_dict`, a move), so training is unaffected. It costs one more copy
+of the weights in host memory (`prepack_cpu_linears=false` turns it off). Compiled code takes
+`F.linear`: the cached copy is eager-only state.
 """
 
 from __future__ import annotations
