@@ -4,9 +4,11 @@
 # carried `fast-kernels` wheels (flash-linear-attention). The first run adds the schema engine with
 # compiled (CUDA-graph) generation passes. Results go to $OUT (or benchmarks/results).
 # Usage from the repository root: bash benchmarks/gpu.sh
+# A dry run of the same steps on a CPU machine: DEVICE=cpu MODEL=tiny COMPILE_BACKEND=eager bash benchmarks/gpu.sh
 set -euo pipefail
 OUT="${OUT:-benchmarks/results}"
 PYTHON="${PYTHON:-python3}"
+DEVICE="${DEVICE:-cuda}" MODEL="${MODEL:-full}" COMPILE_BACKEND="${COMPILE_BACKEND:-inductor}"
 export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}" HF_HUB_OFFLINE=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 # The lent machines hold torch but not lerobot, and reach no index: install the carried wheelhouse
@@ -27,8 +29,8 @@ is_flash_linear_attention_available as f; print(f'fla kernels: {f()}, causal-con
 fast_path
 # Each run has its own time limit, so that a hang or a slow compile leaves time for the next one.
 # --compile-backend inductor adds the schema engine with CUDA-graph generation passes (generation_graphs.py).
-timeout 420 "$PYTHON" -m lerobot_cotinyvla.cli bench --model full --dtype bfloat16 --device cuda --chunks 6 \
-  --compile-backend inductor --out "$OUT" --name full_bfloat16_cuda || echo "full_bfloat16_cuda: exit $?"
+timeout 420 "$PYTHON" -m lerobot_cotinyvla.cli bench --model "$MODEL" --dtype bfloat16 --device "$DEVICE" \
+  --chunks 6 --compile-backend "$COMPILE_BACKEND" --out "$OUT" --name "${MODEL}_bfloat16_$DEVICE" || echo "run 1: exit $?"
 # Second run with the fast-kernels wheels (benchmarks/make_wheelhouse.sh puts them in fast-kernels/).
 if [ -n "${WHEELS:-}" ] && [ -d "$WHEELS/fast-kernels" ]; then
   FLA_SITE="$PWD/.gpu-site-fla"
@@ -37,6 +39,6 @@ if [ -n "${WHEELS:-}" ] && [ -d "$WHEELS/fast-kernels" ]; then
   fast_path
   # No compiled path here: whether fla's Triton kernels trace into one graph is untested, and the
   # first run already measures the compiled passes.
-  timeout 150 "$PYTHON" -m lerobot_cotinyvla.cli bench --model full --dtype bfloat16 --device cuda --chunks 6 \
-    --what loop --out "$OUT" --name full_bfloat16_cuda_fla || echo "fla run: exit $?"
+  timeout 150 "$PYTHON" -m lerobot_cotinyvla.cli bench --model "$MODEL" --dtype bfloat16 --device "$DEVICE" \
+    --chunks 6 --what loop --out "$OUT" --name "${MODEL}_bfloat16_${DEVICE}_fla" || echo "run 2 (fla): exit $?"
 fi

@@ -54,6 +54,7 @@ def test_compiled_generation_equals_the_eager_engine_and_replays_without_recompi
     eager, pre = build(make_config, stats)
     compiled, _ = build(make_config, stats, compile_generation=True, compile_backend="eager")
     graphs = compiled.engine.graphs
+    graphs.compile(torch.device("cpu"))
     calls = []
     language_model_pass = graphs.language_model_pass
     graphs.language_model_pass = lambda *args: calls.append(args[0].shape[1]) or language_model_pass(*args)

@@ -101,6 +101,5 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
     assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == batch_size
-    assert ("generation passes compile with torch.compile(backend='eager')" in result.stdout + result.stderr) == (
-        bool(compiled)
-    )
+    compiling = "generation passes compile with torch.compile(backend='eager', mode=None)"
+    assert (compiling in result.stdout + result.stderr) == bool(compiled)

@@ -59,21 +59,22 @@ class GenerationGraphs:
 
     def __init__(self, model: CoTinyVLAModel, config: CoTinyVLAConfig):
         self.model = model
+        self.backend = config.compile_backend
         self.max_tokens = config.static_cache_tokens
-        # On CUDA, inductor's "reduce-overhead" mode replays CUDA graphs; other backends take no mode.
-        cuda_graphs = config.compile_backend == "inductor" and config.device.startswith("cuda")
-        self.language_model_pass = torch.compile(
-            self._language_model_pass,
-            backend=config.compile_backend,
-            mode="reduce-overhead" if cuda_graphs else None,
-            fullgraph=True,
-        )
         self.workspace = self.new_cache()
+        self.language_model_pass = None  # compiled on the first call, for the device the model is on then
+
+    def compile(self, device: torch.device) -> None:
+        # On CUDA, inductor's "reduce-overhead" mode replays CUDA graphs; other backends take no mode.
+        mode = "reduce-overhead" if self.backend == "inductor" and device.type == "cuda" else None
+        self.language_model_pass = torch.compile(
+            self._language_model_pass, backend=self.backend, mode=mode, fullgraph=True
+        )
         logger.info(
-            "generation passes compile with torch.compile(backend=%r%s) on a static cache of %d tokens; "
+            "generation passes compile with torch.compile(backend=%r, mode=%r) on a static cache of %d tokens; "
             "the first chunk pays the compilation",
-            config.compile_backend,
-            ', mode="reduce-overhead"' if cuda_graphs else "",
+            self.backend,
+            mode,
             self.max_tokens,
         )
 
@@ -88,6 +89,8 @@ class GenerationGraphs:
 
     def hidden_states(self, embeds: torch.Tensor, position_ids: torch.Tensor) -> torch.Tensor:
         """The language model's final hidden states (1, L, H) for ``embeds`` appended to the workspace."""
+        if self.language_model_pass is None:
+            self.compile(embeds.device)
         torch.compiler.cudagraph_mark_step_begin()  # the previous replay's outputs may be overwritten
         return self.language_model_pass(embeds, position_ids, self.workspace).clone()
 
