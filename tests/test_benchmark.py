@@ -28,6 +28,7 @@ def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, t
     compiled = loop["compiled_generation"]
     assert compiled["same_think_tokens_as_engine_schema"] and compiled["max_action_difference"] < 1e-5
     assert compiled["compile_warmup_s"] > 0 and "engine_schema_compiled" in loop["speedup_over_straightforward"]
+    assert compiled["counters"]["graphs"] >= 1 and compiled["counters"]["cudagraph_skips"] == 0
     assert (
         results["engine_schema_compiled"]["forward_passes_per_steady_chunk"]
         == (results["engine_schema"]["forward_passes_per_steady_chunk"])

@@ -234,7 +234,7 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4, compile_back
     seconds: dict[str, list[float]] = {name: [] for name in paths}
     outputs: dict[str, list[torch.Tensor]] = {name: [] for name in paths}
     peaks: dict[str, int | None] = {name: 0 if cuda else None for name in paths}
-    warmup_s = None
+    warmup_s, counted = None, compile_counters()
     try:
         with torch.no_grad():
             if compile_backend:
@@ -301,6 +301,8 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4, compile_back
             "compile_warmup_s": warmup_s,
             "same_think_tokens_as_engine_schema": thinks["engine_schema_compiled"] == thinks["engine_schema"],
             "max_action_difference": float(compiled.abs().max()),
+            # Graphs traced, CUDA graph recordings inductor skipped, inputs it had to copy into a graph.
+            "counters": {name: count - counted[name] for name, count in compile_counters().items()},
         }
     if prepacked:
         report["speedup_at_equal_kernels"] = speedups(results["straightforward_prepacked"], results)
@@ -308,6 +310,17 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4, compile_back
             torch.equal(torch.stack(outputs["straightforward_prepacked"]), torch.stack(outputs["straightforward"]))
         )
     return report
+
+
+def compile_counters() -> dict[str, int]:
+    """torch.compile's running counts that tell whether compiled passes replay as CUDA graphs."""
+    from torch._dynamo.utils import counters
+
+    return {
+        "graphs": counters["stats"]["unique_graphs"],
+        "cudagraph_skips": counters["inductor"]["cudagraph_skips"],
+        "cudagraph_recorded_non_static_inputs": counters["inductor"]["cudagraph_recorded_non_static_inputs"],
+    }
 
 
 def forward_profile(make_policy, repeats: int = 3) -> list[dict]:
@@ -439,7 +452,7 @@ def markdown(report: dict) -> str:
                 f"Compiled generation passes ({compiled['backend']}, warm-up with compilation "
                 f"{compiled['compile_warmup_s']:.1f} s) vs engine_schema: same THINK tokens "
                 f"{compiled['same_think_tokens_as_engine_schema']}, max action difference "
-                f"{compiled['max_action_difference']:.2e}."
+                f"{compiled['max_action_difference']:.2e}; counters {compiled['counters']}."
             )
     profile = report.get("forward_profile")
     if profile:
