@@ -287,7 +287,8 @@ class ClosedLoopEngine:
             window = episode.next_window
             episode.next_window = None
             if window is None or window.stream is None or window.due_step != episode.step:
-                window = PendingWindow(episode.step, episode.prefix.copy())
+                # The workspace takes its own copy of the prefix; the eager engine extends this one.
+                window = PendingWindow(episode.step, episode.prefix if self.graphs else episode.prefix.copy())
             stream = self.working_stream(window.stream)
             if self.intervention.streams_frames:
                 frame_ids, frames = self.arrived_frames(episode, window)
@@ -371,9 +372,9 @@ class ClosedLoopEngine:
             first = cursor.forward_passes == 0
             state = proprio if self.model.layout.proprio_id in ids else None
             with timed("vision_language" if first else "generation"):
-                if compiled and not first:
-                    return self.extend_compiled(stream, ids)[:, -1]
-                return self.extend(stream, ids, frames=frames if first else (), state=state)[:, -1]
+                if first:
+                    return self.extend(stream, ids, frames=frames, state=state)[:, -1]
+                return self.extend(stream, ids, state=state, compiled=compiled)[:, -1]
 
         def logits(hidden: torch.Tensor, token_ids: torch.Tensor | None) -> torch.Tensor:
             with timed("generation"):
@@ -439,36 +440,31 @@ class ClosedLoopEngine:
             return True
         return False
 
-    def extend(self, stream: Stream, ids: list[int], frames: list[Frame] = (), state=None) -> torch.Tensor:
+    def extend(
+        self, stream: Stream, ids: list[int], frames: list[Frame] = (), state=None, compiled: bool = False
+    ) -> torch.Tensor:
         """Append ``ids`` (with the ``frames`` of their `<|image_pad|>` tokens) to ``stream``: (1, L, H).
 
         Rotary positions of the appended tokens are those of the same tokens in the whole sequence:
         Qwen3.5's positions continue from the stream's next free position, images included.
+        ``compiled``: text tokens appended to the workspace through the compiled language-model pass.
         """
         self.check_capacity(stream, ids)
         device = self.device
         grid = torch.cat([frame_grid for _, frame_grid in frames]).to(device) if frames else None
         inputs = StreamInputs(torch.tensor([ids], device=device), None, None, grid, state)
-        positions = self.model.position_ids(inputs) + stream.next_position
-        hidden, stream.cache = self.model.hidden_states(
-            inputs,
-            position_ids=positions,
-            past_key_values=stream.cache,
-            use_cache=True,
-            image_features=self.frame_features(frames) if frames else None,
-        )
+        positions = self.model.position_ids(inputs) + stream.next_position  # a new, contiguous (3, 1, L)
+        if compiled:
+            hidden = self.graphs.hidden_states(self.model.embed(inputs.input_ids, inputs.state), positions)
+        else:
+            hidden, stream.cache = self.model.hidden_states(
+                inputs,
+                position_ids=positions,
+                past_key_values=stream.cache,
+                use_cache=True,
+                image_features=self.frame_features(frames) if frames else None,
+            )
         stream.next_position = int(positions.max()) + 1
-        stream.tokens += len(ids)
-        return hidden
-
-    def extend_compiled(self, stream: Stream, ids: list[int]) -> torch.Tensor:
-        """`extend` for text tokens on the workspace, through the compiled language-model pass: (1, L, H)."""
-        self.check_capacity(stream, ids)
-        input_ids = torch.tensor([ids], device=self.device)
-        # (3, 1, L) and contiguous: a CUDA graph copies its inputs into recorded buffers of the same strides.
-        positions = torch.arange(stream.next_position, stream.next_position + len(ids), device=self.device)
-        hidden = self.graphs.hidden_states(self.model.embed(input_ids), positions.repeat(3, 1, 1))
-        stream.next_position += len(ids)
         stream.tokens += len(ids)
         return hidden
 
