@@ -23,8 +23,8 @@ import torch.nn.functional as F
 from transformers.integrations.sdpa_attention import sdpa_attention_forward
 from transformers.models.qwen3_5.modeling_qwen3_5 import torch_chunk_gated_delta_rule, torch_recurrent_gated_delta_rule
 
-from lerobot_cotinyvla.hybrid_cache import single_chunk_gated_delta_rule
-from lerobot_cotinyvla.short_query_attention import short_query_attention
+from lerobot_cotinyvla.policy.kernels.hybrid_cache import single_chunk_gated_delta_rule
+from lerobot_cotinyvla.policy.kernels.short_query_attention import short_query_attention
 
 # (out, in) of the decode step's matrices: 18 Gated DeltaNet layers, 6 attention layers, 24 MLPs.
 DELTANET = [(6144, 1024), (2048, 1024), (16, 1024), (16, 1024), (1024, 2048)]

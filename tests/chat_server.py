@@ -42,7 +42,7 @@ class ScriptedTeacher:
             return 200, self.completion('{"step": 1, "phase": "reach", "gripper": "HALF_OPEN", "next": "grasp"}')
         if "Write 20 distinct paraphrases" in text:
             instruction = re.search(r"Instruction for a robot: (.+)\n", text).group(1)
-            from lerobot_cotinyvla.paraphrase import paraphrases_for
+            from lerobot_cotinyvla.data.paraphrase import paraphrases_for
 
             return 200, self.completion(json.dumps({"paraphrases": paraphrases_for(instruction, seed=1)}))
         if "Break the instruction" in text:

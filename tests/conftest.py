@@ -20,8 +20,8 @@ if _SHARED_ASSETS.is_dir():
 
 from datasets_for_tests import build_dataset  # noqa: E402
 
-from lerobot_cotinyvla.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
-from lerobot_cotinyvla.tiny_backbone import write_tiny_backbone  # noqa: E402
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
+from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone  # noqa: E402
 
 THIRD, WRIST = "observation.images.image", "observation.images.image2"
 

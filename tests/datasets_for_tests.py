@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_cotinyvla.cot_columns import episode_rows, write_cot_columns
+from lerobot_cotinyvla.data.cot_columns import episode_rows, write_cot_columns
 from lerobot_cotinyvla.reasoning import GripperState, Think
 
 TASKS = ["pick up the black bowl next to the ramekin and place it on the plate", "put the bowl on the stove"]

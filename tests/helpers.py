@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_cotinyvla.cot_columns import episode_rows
+from lerobot_cotinyvla.data.cot_columns import episode_rows
 from lerobot_cotinyvla.reasoning import GripperState, Think
 
 THIRD, WRIST = "observation.images.image", "observation.images.image2"

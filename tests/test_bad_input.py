@@ -7,8 +7,8 @@ import torch
 from conftest import THIRD, policy_features
 from helpers import env_observation, raw_training_batch
 
-from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy, check_dataset_fits
-from lerobot_cotinyvla.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy, check_dataset_fits
+from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
 
 def test_missing_camera_in_the_features_mentions_rename_map(make_config):
@@ -101,7 +101,7 @@ def test_backbone_folder_that_is_not_qwen3_5(tmp_path, tiny_backbone, make_confi
 
 
 def test_backbone_folder_without_config(tmp_path):
-    from lerobot_cotinyvla.backbone import check_is_qwen3_5
+    from lerobot_cotinyvla.policy.backbone import check_is_qwen3_5
 
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="folder without config.json; expected a Qwen3.5 checkpoint"):

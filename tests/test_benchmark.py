@@ -2,7 +2,8 @@
 
 import json
 
-from lerobot_cotinyvla.benchmarking import bench_policy, closed_loop_benchmark, write_report
+from lerobot_cotinyvla.bench.closed_loop import bench_policy, closed_loop_benchmark
+from lerobot_cotinyvla.bench.report import write_report
 
 
 def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, tmp_path):

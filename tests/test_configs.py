@@ -6,7 +6,7 @@ import pytest
 import yaml
 from lerobot.envs.configs import LiberoEnv
 
-from lerobot_cotinyvla.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 MAIN = yaml.safe_load((CONFIGS / "policy" / "cotinyvla.yaml").read_text())["policy"]

@@ -6,8 +6,8 @@ import pyarrow.parquet as pq
 import pytest
 from datasets_for_tests import PLAN, build_dataset, think_for
 
-from lerobot_cotinyvla.annotate import annotate, rule_labeller
-from lerobot_cotinyvla.cot_columns import CoTLabelIndex, episode_rows, write_cot_columns
+from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex, episode_rows, write_cot_columns
 from lerobot_cotinyvla.reasoning import GripperState, ReasoningFormatError, parse_plan, parse_think
 
 
@@ -64,7 +64,7 @@ def test_a_dataset_without_a_wrist_camera_is_refused(tmp_path):
 
 
 def test_unknown_task_strings_are_named(tmp_path):
-    from lerobot_cotinyvla.paraphrase import libero_instructions
+    from lerobot_cotinyvla.data.paraphrase import libero_instructions
 
     root = build_dataset(tmp_path / "ds", episodes=1, frames=4, with_cot=False)
     known = set(libero_instructions()) - {"pick up the black bowl next to the ramekin and place it on the plate"}

@@ -3,8 +3,8 @@
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
-from lerobot_cotinyvla.configuration_cotinyvla import CoTinyVLAConfig
-from lerobot_cotinyvla.vla_model import CoTinyVLAModel
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
 
 
 def test_full_size_architecture_has_the_papers_parameter_count(tiny_backbone):

@@ -10,8 +10,8 @@ import torch
 import torch._dynamo
 from helpers import THIRD, WRIST, env_observation
 
-from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
 TASKS = ("pick up the bowl", "put the bowl on the plate")
 

@@ -14,9 +14,9 @@ import pytest
 from chat_server import ScriptedTeacher, serve
 from datasets_for_tests import build_dataset
 
-from lerobot_cotinyvla.annotate import annotate, teacher_labeller
-from lerobot_cotinyvla.cot_columns import CoTLabelIndex
-from lerobot_cotinyvla.http_teacher import TeacherEndpoint, TeacherError, VisionLanguageTeacher
+from lerobot_cotinyvla.data.annotate import annotate, teacher_labeller
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, TeacherError, VisionLanguageTeacher
 from lerobot_cotinyvla.reasoning import GripperState, parse_think
 
 FRAME = np.zeros((16, 16, 3), dtype=np.uint8)
@@ -150,7 +150,7 @@ def test_llm_paraphrases_are_checked_for_the_objects(server):
 
 
 def test_llm_paraphrases_that_drop_an_object_are_refused():
-    from lerobot_cotinyvla.http_teacher import parse_paraphrase_reply
+    from lerobot_cotinyvla.data.http_teacher import parse_paraphrase_reply
     from lerobot_cotinyvla.reasoning import ReasoningFormatError
 
     reply = '{"paraphrases": ["set the bowl on the cooktop", "set the bowl on the table"]}'

@@ -6,14 +6,18 @@ from helpers import THIRD, WRIST, env_observation, raw_training_batch, training_
 from transformers.integrations.sdpa_attention import sdpa_attention_forward
 from transformers.models.qwen3_5.modeling_qwen3_5 import torch_recurrent_gated_delta_rule
 
-from lerobot_cotinyvla import hybrid_cache
-from lerobot_cotinyvla.inference import Stream
-from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.paraphrase import is_executable
-from lerobot_cotinyvla.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.data.paraphrase import is_executable
+from lerobot_cotinyvla.policy.inference.engine import Stream
+from lerobot_cotinyvla.policy.kernels import hybrid_cache
+from lerobot_cotinyvla.policy.kernels.short_query_attention import short_query_attention
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.processor_cotinyvla import (
+    IMAGE_GRID_THW,
+    PIXEL_VALUES,
+    make_cotinyvla_pre_post_processors,
+)
+from lerobot_cotinyvla.policy.vla_model import StreamInputs
 from lerobot_cotinyvla.reasoning import GripperState, parse_think
-from lerobot_cotinyvla.short_query_attention import short_query_attention
-from lerobot_cotinyvla.vla_model import StreamInputs
 
 TASK = "pick up the black bowl next to the ramekin and place it on the plate"
 GIVEN_PLAN = "1. reach the bowl\n2. grasp the bowl\n3. place the bowl"

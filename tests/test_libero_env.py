@@ -13,9 +13,9 @@ import pytest
 import torch
 from conftest import policy_features
 
-from lerobot_cotinyvla.libero_sim import make_task_env, policy_observation, prepare_libero
-from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, prepare_libero
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
@@ -27,7 +27,7 @@ def libero_policy(tiny_backbone, tmp_path_factory):
     """A tiny policy saved with its processors, the way lerobot-train leaves a checkpoint."""
     from lerobot.configs import FeatureType, PolicyFeature
 
-    from lerobot_cotinyvla.configuration_cotinyvla import CoTinyVLAConfig
+    from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
     config = CoTinyVLAConfig(
         backbone=str(tiny_backbone),

@@ -4,10 +4,10 @@ import pytest
 import torch
 from helpers import PLAN, THIRD, WRIST, env_observation, raw_training_batch, think_text, training_batch
 
-from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from lerobot_cotinyvla.policy.scheduler import WarmupRatioSchedulerConfig
 from lerobot_cotinyvla.reasoning import GripperState
-from lerobot_cotinyvla.scheduler import WarmupRatioSchedulerConfig
 
 
 def build(make_config, stats, **overrides):
@@ -170,9 +170,9 @@ def test_scheduler_warms_up_linearly_over_three_percent_of_the_steps():
         rates.append(optimizer.param_groups[0]["lr"])
         optimizer.step()
         scheduler.step()
-    assert rates[0] == pytest.approx(1 / 30)
-    assert rates[14] == pytest.approx(0.5)
-    assert rates[29:] == [1.0] * 11
+    assert rates[0] == 0.0  # transformers' warmup starts from zero
+    assert rates[15] == pytest.approx(0.5)
+    assert rates[29] < 1.0 and rates[30:] == [1.0] * 10
 
 
 def test_freezing_the_vision_encoder_leaves_it_out_of_the_optimizer(make_config, stats):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from lerobot_cotinyvla.paraphrase import (
+from lerobot_cotinyvla.data.paraphrase import (
     coverage,
     coverage_total,
     is_executable,

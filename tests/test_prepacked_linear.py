@@ -6,15 +6,15 @@ import pytest
 import torch
 from torch import nn
 
-from lerobot_cotinyvla.inference import Stream
-from lerobot_cotinyvla.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.prepacked_linear import (
+from lerobot_cotinyvla.policy.inference.engine import Stream
+from lerobot_cotinyvla.policy.kernels.prepacked_linear import (
     PrepackedLinear,
     enable_prepacked_linears,
     packing_supported,
     prepacked_linears,
     stock_linears,
 )
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 
 pytestmark = pytest.mark.skipif(not packing_supported(), reason="this CPU's oneDNN has no bfloat16 kernels")
 

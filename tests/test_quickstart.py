@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_cotinyvla.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from lerobot_cotinyvla.data.rule_teacher import grasp_cycles, plan_for, plan_units, think_labels
 from lerobot_cotinyvla.reasoning import parse_plan, parse_think
-from lerobot_cotinyvla.rule_teacher import grasp_cycles, plan_for, plan_units, think_labels
 
 
 def states_with_gap(gaps: list[float]) -> np.ndarray:

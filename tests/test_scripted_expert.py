@@ -5,9 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from lerobot_cotinyvla.demos import privileged_state
-from lerobot_cotinyvla.libero_sim import make_task_env
-from lerobot_cotinyvla.scripted_expert import PickPlaceExpert, yaw_error
+from lerobot_cotinyvla.data.demos import privileged_state
+from lerobot_cotinyvla.data.scripted_expert import PickPlaceExpert, yaw_error
+from lerobot_cotinyvla.envs.libero import make_task_env
 
 needs_libero = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"

@@ -1,5 +1,15 @@
-"""CoTinyVLA as a LeRobot policy: importing this package registers `--policy.type=cotinyvla`."""
+"""CoTinyVLA as a LeRobot policy: importing this package registers `--policy.type=cotinyvla`.
 
-from .configuration_cotinyvla import CoTinyVLAConfig
+Subpackages: `policy/` (the LeRobot policy, its network and inference engine), `data/` (expert
+demonstrations, PLAN/THINK annotation, paraphrases, CoT columns), `envs/` (LIBERO set-up),
+`bench/` (`cotinyvla bench`). `reasoning.py` is the PLAN/THINK schema both the policy and the data
+tools speak.
+"""
+
+from lerobot_cotinyvla.versions import require_tested_versions
+
+require_tested_versions()
+
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 
 __all__ = ["CoTinyVLAConfig"]

@@ -6,7 +6,7 @@ import argparse
 
 
 def _tiny_backbone(args: argparse.Namespace) -> None:
-    from .tiny_backbone import write_tiny_backbone
+    from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
     print(write_tiny_backbone(args.dir, seed=args.seed))
 
@@ -14,8 +14,8 @@ def _tiny_backbone(args: argparse.Namespace) -> None:
 def _demos(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from .demos import expert_task_ids, record_demos, success_table
-    from .libero_sim import LIBERO_SUITES
+    from lerobot_cotinyvla.data.demos import expert_task_ids, record_demos, success_table
+    from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
 
     suites = LIBERO_SUITES if args.suite == "all" else (args.suite,)
     tasks = [(suite, task_id) for suite in suites for task_id in (args.task_ids or expert_task_ids(suite))]
@@ -37,12 +37,12 @@ def _demos(args: argparse.Namespace) -> None:
 def _annotate(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from .annotate import annotate, rule_labeller, teacher_labeller
-    from .paraphrase import libero_instructions, paraphrases_for
+    from lerobot_cotinyvla.data.annotate import annotate, rule_labeller, teacher_labeller
+    from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
 
     root = Path(args.root)
     if args.teacher == "http":
-        from .http_teacher import TeacherEndpoint, VisionLanguageTeacher
+        from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, VisionLanguageTeacher
 
         if not args.base_url or not args.model:
             raise SystemExit("--teacher http needs --base-url and --model (the served teacher)")
@@ -81,7 +81,7 @@ def _paraphrase(args: argparse.Namespace) -> None:
     from dataclasses import asdict
     from pathlib import Path
 
-    from .paraphrase import (
+    from lerobot_cotinyvla.data.paraphrase import (
         PARAPHRASES_PER_INSTRUCTION,
         coverage,
         coverage_markdown,
@@ -92,7 +92,7 @@ def _paraphrase(args: argparse.Namespace) -> None:
 
     instructions = libero_instructions()
     if args.base_url:
-        from .http_teacher import TeacherEndpoint, VisionLanguageTeacher
+        from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, VisionLanguageTeacher
 
         teacher = VisionLanguageTeacher(TeacherEndpoint(args.base_url, args.model, api_key_env=args.api_key_env))
         sets = {i: teacher.paraphrase(i, PARAPHRASES_PER_INSTRUCTION) for i in instructions}
@@ -110,7 +110,7 @@ def _paraphrase(args: argparse.Namespace) -> None:
 
 
 def _quickstart(args: argparse.Namespace) -> None:
-    from .quickstart import quickstart
+    from lerobot_cotinyvla.quickstart import quickstart
 
     quickstart(
         args.output,
@@ -208,8 +208,10 @@ def _bench(args: argparse.Namespace) -> None:
     import tempfile
     from pathlib import Path
 
-    from .benchmarking import bench_policy, closed_loop_benchmark, environment, forward_profile, write_report
-    from .tiny_backbone import write_tiny_backbone
+    from lerobot_cotinyvla.bench.closed_loop import bench_policy, closed_loop_benchmark
+    from lerobot_cotinyvla.bench.forward_profile import forward_profile
+    from lerobot_cotinyvla.bench.report import environment, write_report
+    from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
     backbone = args.backbone or str(write_tiny_backbone(Path(tempfile.mkdtemp()) / "tiny-qwen3.5"))
     if args.threads:

@@ -11,10 +11,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .annotate import annotate, rule_labeller
-from .demos import record_demos, success_table
-from .paraphrase import libero_instructions, paraphrases_for
-from .tiny_backbone import write_tiny_backbone
+from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
+from lerobot_cotinyvla.data.demos import record_demos, success_table
+from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
+from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
 _LOSS_LINE = re.compile(r"step:(?P<step>\d+\S*) .*?loss:(?P<loss>[0-9.]+)")
 

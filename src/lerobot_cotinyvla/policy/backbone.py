@@ -14,7 +14,7 @@ import torch
 from transformers import AutoConfig, AutoProcessor, ProcessorMixin
 from transformers.models.qwen3_5 import Qwen3_5Config, Qwen3_5ForConditionalGeneration
 
-from .reasoning import REASONING_SPECIAL_TOKENS
+from lerobot_cotinyvla.reasoning import REASONING_SPECIAL_TOKENS
 
 QWEN3_5_MODEL_TYPE = "qwen3_5"
 FULL_SIZE_ARCHITECTURE = "qwen3.5-0.8b"

@@ -3,10 +3,13 @@
 A decode step multiplies one token by every weight matrix, so its cost is reading the weights. On
 the CPU, `F.linear` takes a bfloat16 weight in its plain layout on every call; a copy reordered
 once into oneDNN's blocked layout makes the step's matrix products about 1.5x faster
-(`benchmarks/kernels_cpu.py`). Results are bit-identical at the full-size model's shapes; at some
-small shapes (the tiny model's 64x64 projections) a product can differ by one bfloat16 rounding
-step. The copy is made on the first gradient-free call and made again whenever the weight changes
-(an optimizer step, `load_state_dict`, a move), so training is unaffected. It costs one more copy
+(`benchmarks/kernels_cpu.py`). At the full-size model's shapes, one-row calls (decode steps) and
+weights with up to 1024 inputs give stock `F.linear`'s bits. Multi-row calls on wider weights can
+differ where oneDNN runs AMX kernels: both paths sum in different orders there, and about one
+output in 10,000 rounds to the neighbouring bfloat16 value (`benchmarks/prepacked_identity_cpu.py`;
+the tiny model's 64x64 projections can differ the same way). The copy is made on the first
+gradient-free call and made again whenever the weight changes (an optimizer step,
+`load_state_dict`, a move), so training is unaffected. It costs one more copy
 of the weights in host memory (`prepack_cpu_linears=false` turns it off). Compiled code takes
 `F.linear`: the cached copy is eager-only state.
 """

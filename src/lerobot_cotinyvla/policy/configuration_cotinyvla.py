@@ -8,8 +8,8 @@ from fractions import Fraction
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
-from .interventions import Intervention
-from .scheduler import WarmupRatioSchedulerConfig
+from lerobot_cotinyvla.policy.inference.interventions import Intervention
+from lerobot_cotinyvla.policy.scheduler import WarmupRatioSchedulerConfig
 
 VIEW_CHOICES = ("both", "third", "wrist")
 DTYPE_CHOICES = ("float32", "bfloat16")

@@ -9,13 +9,13 @@ import torch
 from torch import nn
 from transformers.cache_utils import Cache
 
-from .backbone import build_backbone
-from .configuration_cotinyvla import CoTinyVLAConfig
-from .hybrid_cache import enable_multi_token_continuation
-from .prepacked_linear import enable_prepacked_linears
-from .prompt_layout import PromptLayout
-from .reasoning import REASONING_SPECIAL_TOKENS
-from .short_query_attention import use_short_query_attention
+from lerobot_cotinyvla.policy.backbone import build_backbone
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.kernels.hybrid_cache import enable_multi_token_continuation
+from lerobot_cotinyvla.policy.kernels.prepacked_linear import enable_prepacked_linears
+from lerobot_cotinyvla.policy.kernels.short_query_attention import use_short_query_attention
+from lerobot_cotinyvla.policy.prompt_layout import PromptLayout
+from lerobot_cotinyvla.reasoning import REASONING_SPECIAL_TOKENS
 
 
 def two_layer_mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:

@@ -11,108 +11,22 @@ actions; with the schema it decodes far fewer steps.
 from __future__ import annotations
 
 import copy
-import json
-import platform
 import statistics
 import time
-from collections import deque
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
+import numpy as np
 import torch
 
-from .inference import STAGES, ClosedLoopEngine, frame_at
-from .interventions import stack_frames
-from .modeling_cotinyvla import CoTinyVLAPolicy
-from .prepacked_linear import prepacked_linears, stock_linears
-from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, make_cotinyvla_pre_post_processors
-from .vla_model import StreamInputs
-
-# The paper's forward-pass profile: (third-person frames, wrist frames).
-INPUT_CONFIGURATIONS = {
-    "8+8": ("both", 8),
-    "4+4": ("both", 4),
-    "8+0": ("third", 8),
-    "0+8": ("wrist", 8),
-    "1+1": ("both", 1),
-}
-
-
-class StraightforwardLoop:
-    """The paper's closed loop: full re-encode when a chunk is due, one decode step per token."""
-
-    def __init__(self, policy: CoTinyVLAPolicy):
-        self.model, self.config = policy.model, policy.config
-        self.layout = self.model.layout
-        self.engine = policy.engine  # used only for its window arithmetic
-        self.frames: deque = deque(maxlen=policy.engine.window_steps)
-        self.plan_ids: list[int] | None = None
-        self.actions: deque = deque()
-        self.step = -1
-        self.records: list[dict] = []
-
-    def select_action(self, batch: dict) -> torch.Tensor:
-        frame = (batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0])
-        self.step += 1
-        self.frames.extend([frame] * (self.frames.maxlen if not self.frames else 1))
-        if not self.actions:
-            self.actions.extend(self.chunk(batch["task"][0], batch["observation.state"])[: self.config.n_action_steps])
-        return self.actions.popleft()
-
-    def decode(self, ids: list[int], images, state, end_id: int, cap: int) -> tuple[list[int], object, int, int]:
-        """Prefill ``ids`` then greedy one token per step: generated ids, cache, next position, passes."""
-        inputs = StreamInputs(torch.tensor([ids], device=state.device), None, *images, state)
-        positions = self.model.position_ids(inputs)
-        hidden, cache = self.model.hidden_states(inputs, position_ids=positions, use_cache=True)
-        position, passes, generated = int(positions.max()) + 1, 1, []
-        while len(generated) < cap:
-            token = int(self.model.reasoning_logits(hidden[:, -1]).argmax(-1))
-            if token == end_id:
-                break
-            generated.append(token)
-            hidden, cache, position = self.one_token(token, cache, position)
-            passes += 1
-        return generated, cache, position, passes
-
-    def one_token(self, token: int, cache, position: int):
-        device = self.model.reasoning_embeddings.device
-        inputs = StreamInputs(torch.tensor([[token]], device=device), None, None, None, None)
-        positions = torch.full((3, 1, 1), position, device=device)
-        hidden, cache = self.model.hidden_states(inputs, position_ids=positions, past_key_values=cache, use_cache=True)
-        return hidden, cache, position + 1
-
-    def chunk(self, instruction: str, state: torch.Tensor) -> torch.Tensor:
-        layout, config = self.layout, self.config
-        started = time.perf_counter()
-        episode = layout.episode_prefix(instruction).ids
-        passes = 0
-        if config.use_plan:
-            episode = episode + [layout.plan_start_id]
-            if self.plan_ids is None:
-                self.plan_ids, _, _, passes = self.decode(
-                    episode, (None, None), state, layout.plan_end_id, config.max_plan_tokens
-                )
-            episode = episode + self.plan_ids + [layout.plan_end_id] + layout.newline.ids
-        window = [frame_at(self.frames, self.step, step) for step in self.engine.window_steps_of(self.step)]
-        images = stack_frames(window)
-        ids = episode + layout.frame_segment(len(window), config.view_names).ids + layout.chunk_prefix().ids
-        think = None
-        if config.use_think:
-            think, cache, position, think_passes = self.decode(
-                ids + [layout.think_start_id], images, state, layout.think_end_id, config.max_think_tokens
-            )
-            passes += think_passes
-            for token in (layout.think_end_id, layout.query_id):
-                hidden, cache, position = self.one_token(token, cache, position)
-                passes += 1
-        else:
-            query = torch.tensor([ids + [layout.query_id]], device=state.device)
-            hidden, _ = self.model.hidden_states(StreamInputs(query, None, *images, state))
-            passes += 1
-        actions = self.model.action_chunk(hidden[:, -1])[0]
-        self.records.append({"think_ids": think, "forward_passes": passes, "seconds": time.perf_counter() - started})
-        return actions
+from lerobot_cotinyvla.bench.straightforward import StraightforwardLoop
+from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
+from lerobot_cotinyvla.policy.inference.records import STAGES
+from lerobot_cotinyvla.policy.kernels.prepacked_linear import prepacked_linears, stock_linears
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.processor_cotinyvla import (
+    make_cotinyvla_pre_post_processors,
+)
 
 
 @dataclass
@@ -136,11 +50,6 @@ def common_prefix(a: list[int], b: list[int]) -> int:
     return length
 
 
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
-
-
 def loop_result(name: str, seconds: list[float], chunk_steps: int, peak_bytes: int | None) -> LoopResult:
     """Latencies of an episode's calls -> the chunk-due statistics (counts are filled in by the caller)."""
     due = seconds[::chunk_steps]
@@ -149,7 +58,7 @@ def loop_result(name: str, seconds: list[float], chunk_steps: int, peak_bytes: i
         name=name,
         initial_chunk_s=due[0],
         steady_chunk_median_s=statistics.median(steady),
-        steady_chunk_p95_s=percentile(steady, 0.95),
+        steady_chunk_p95_s=float(np.percentile(steady, 95, method="nearest")),
         seconds_per_8_steps=sum(seconds[chunk_steps:]) / (len(seconds) - chunk_steps) * 8,
         forward_passes_per_steady_chunk=0.0,
         think_tokens_per_steady_chunk=0.0,
@@ -323,46 +232,11 @@ def compile_counters() -> dict[str, int]:
     }
 
 
-def forward_profile(make_policy, repeats: int = 3) -> list[dict]:
-    """One training-stream forward pass per input configuration: tokens, milliseconds, peak memory."""
-    rows = []
-    for label, (views, frames) in INPUT_CONFIGURATIONS.items():
-        policy = make_policy(views=views, frames_per_view=frames)
-        batch = synthetic_batches(policy, 1)[0]
-        engine, layout = policy.engine, policy.model.layout
-        ids = layout.episode_prefix(batch["task"][0]).ids + layout.frame_segment(frames, policy.config.view_names).ids
-        ids += layout.chunk_prefix().ids + layout.query().ids
-        pixel_values, image_grid_thw = stack_frames([(batch[PIXEL_VALUES][0], batch[IMAGE_GRID_THW][0])] * frames)
-        inputs = StreamInputs(
-            torch.tensor([ids], device=engine.device),
-            None,
-            pixel_values.to(engine.device),
-            image_grid_thw.to(engine.device),
-            batch["observation.state"].to(engine.device),
-        )
-        timings = []
-        with torch.no_grad():
-            for _ in range(repeats + 1):
-                if engine.device.type == "cuda":
-                    torch.cuda.synchronize()
-                    torch.cuda.reset_peak_memory_stats()
-                started = time.perf_counter()
-                policy.model.hidden_states(inputs)
-                if engine.device.type == "cuda":
-                    torch.cuda.synchronize()
-                timings.append(time.perf_counter() - started)
-        peak = torch.cuda.max_memory_allocated() / 2**30 if engine.device.type == "cuda" else None
-        rows.append(
-            {"input": label, "tokens": len(ids), "forward_ms": 1000 * statistics.median(timings[1:]), "peak_gib": peak}
-        )
-    return rows
-
-
 def bench_policy(model: str, dtype: str, device: str, backbone: str, **overrides) -> CoTinyVLAPolicy:
     """A policy with random weights: the tiny backbone, or the full-size Qwen3.5-0.8B architecture."""
     from lerobot.configs import FeatureType, PolicyFeature
 
-    from .configuration_cotinyvla import CoTinyVLAConfig
+    from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
     fields = dict(
         backbone=backbone,
@@ -384,91 +258,3 @@ def bench_policy(model: str, dtype: str, device: str, backbone: str, **overrides
     fields.update(overrides)
     torch.manual_seed(0)
     return CoTinyVLAPolicy(CoTinyVLAConfig(**fields)).to(device).eval()
-
-
-def environment() -> dict:
-    return {
-        "torch": torch.__version__,
-        "device": torch.cuda.get_device_name() if torch.cuda.is_available() else platform.processor() or "cpu",
-        "threads": torch.get_num_threads(),
-    }
-
-
-def table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return [" | ".join(["", *header, ""]).strip(), "|" + "---|" * len(header)] + [
-        " | ".join(["", *row, ""]).strip() for row in rows
-    ]
-
-
-def markdown(report: dict) -> str:
-    lines = [f"# Benchmark: {report['model']} ({report['dtype']}, {report['environment']['device']})", ""]
-    loop = report.get("closed_loop")
-    if loop:
-        lines += table(
-            ["path", "initial chunk s", "steady chunk median s", "p95 s", "s per 8 steps", "passes / chunk", "THINK"]
-            + ["peak GiB"],
-            [
-                [r["name"]]
-                + [f"{r[k]:.3f}" for k in ("initial_chunk_s", "steady_chunk_median_s", "steady_chunk_p95_s")]
-                + [f"{r['seconds_per_8_steps']:.3f}", f"{r['forward_passes_per_steady_chunk']:.1f}"]
-                + [f"{r['think_tokens_per_steady_chunk']:.1f}"]
-                + ["n/a (CPU)" if r["peak_memory_gib"] is None else f"{r['peak_memory_gib']:.2f}"]
-                for r in loop["results"].values()
-            ],
-        )
-        for key, baseline in (
-            ("speedup_over_straightforward", "straightforward (stock nn.Linear)"),
-            ("speedup_at_equal_kernels", "straightforward_prepacked (the engine's kernels)"),
-        ):
-            if key in loop:
-                lines += ["", f"Against {baseline}:", ""] + table(
-                    ["path", "steady latency x", "p95 x", "initial x", "compute per 8 steps x", "passes (fraction)"],
-                    [
-                        [name] + [f"{x[k]:.1f}" for k in list(x)[:4]] + [f"{x['forward_passes_fraction']:.2f}"]
-                        for name, x in loop[key].items()
-                    ],
-                )
-        stage_names = list(next(iter(loop["steady_chunk_stage_seconds"].values())))
-        lines += [""] + table(
-            ["path (steady chunk, median s)", *stage_names],
-            [[name] + [f"{x[k]:.3f}" for k in stage_names] for name, x in loop["steady_chunk_stage_seconds"].items()],
-        )
-        same = loop["engine_equals_straightforward"]
-        lines += [
-            "",
-            f"Engine without the schema vs straightforward: same THINK tokens {same['same_think_tokens']} "
-            f"(tokens before the first difference, per chunk: {same['think_tokens_before_first_difference']} of "
-            f"{same['think_tokens']}); max action difference {same['max_action_difference']:.2e}, first chunk "
-            f"{same['first_chunk_max_action_difference']:.2e}.",
-        ]
-        if "prepacked_kernels_give_identical_outputs" in loop:
-            lines.append(
-                "Straightforward on prepacked vs stock kernels: identical THINK tokens and actions "
-                f"{loop['prepacked_kernels_give_identical_outputs']}."
-            )
-        compiled = loop.get("compiled_generation")
-        if compiled:
-            lines.append(
-                f"Compiled generation passes ({compiled['backend']}, warm-up with compilation "
-                f"{compiled['compile_warmup_s']:.1f} s) vs engine_schema: same THINK tokens "
-                f"{compiled['same_think_tokens_as_engine_schema']}, max action difference "
-                f"{compiled['max_action_difference']:.2e}; counters {compiled['counters']}."
-            )
-    profile = report.get("forward_profile")
-    if profile:
-        full = profile[0]["forward_ms"]
-        rows = [
-            [row["input"], str(row["tokens"]), f"{row['forward_ms']:.1f}", f"{row['forward_ms'] / full:.2f}"]
-            + ["n/a (CPU)" if row["peak_gib"] is None else f"{row['peak_gib']:.2f}"]
-            for row in profile
-        ]
-        lines += [""] + table(["input (third+wrist)", "tokens", "forward ms", "relative to 8+8", "peak GiB"], rows)
-    return "\n".join(lines) + "\n"
-
-
-def write_report(report: dict, out_dir: Path, name: str) -> tuple[Path, Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    json_path, md_path = out_dir / f"{name}.json", out_dir / f"{name}.md"
-    json_path.write_text(json.dumps(report, indent=2) + "\n")
-    md_path.write_text(markdown(report))
-    return json_path, md_path

@@ -17,6 +17,8 @@ import random
 import re
 from dataclasses import dataclass
 
+from rapidfuzz.distance import Levenshtein
+
 PARAPHRASES_PER_INSTRUCTION = 20
 REGISTER_MARKER_PROBABILITY = 1 / 6
 # Probabilities of keeping a phrase as it is (tuned so the set's statistics sit near the paper's).
@@ -206,23 +208,13 @@ def paraphrases_for(instruction: str, seed: int, count: int = PARAPHRASES_PER_IN
 
 def libero_instructions() -> list[str]:
     """The 40 base instructions of LIBERO's four suites, read from the installed LIBERO benchmark."""
-    from .libero_sim import LIBERO_SUITES, suite_instructions
+    from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, suite_instructions
 
     return [instruction for suite in LIBERO_SUITES for instruction in suite_instructions(suite)]
 
 
 def paraphrase_set(instructions: list[str], seed: int = 42) -> dict[str, list[str]]:
     return {instruction: paraphrases_for(instruction, seed) for instruction in instructions}
-
-
-def levenshtein(a: str, b: str) -> int:
-    previous = list(range(len(b) + 1))
-    for i, char_a in enumerate(a, start=1):
-        current = [i]
-        for j, char_b in enumerate(b, start=1):
-            current.append(min(previous[j] + 1, current[j - 1] + 1, previous[j - 1] + (char_a != char_b)))
-        previous = current
-    return previous[-1]
 
 
 @dataclass(frozen=True)
@@ -249,7 +241,7 @@ def coverage(instruction: str, paraphrases: list[str]) -> CoverageRow:
     for paraphrase in paraphrases:
         para_words = set(words(paraphrase))
         jaccard += len(base_words & para_words) / len(base_words | para_words)
-        levenshtein_ratio += 1 - levenshtein(instruction, paraphrase) / max(len(instruction), len(paraphrase))
+        levenshtein_ratio += Levenshtein.normalized_similarity(instruction, paraphrase)
         new += len(para_words - base_words)
         lowered = paraphrase.lower()
         register += any(lowered.startswith(m) or f" {m} " in f" {lowered} " for m in REGISTER_MARKERS)

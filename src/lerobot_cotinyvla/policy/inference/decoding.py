@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .prompt_layout import PromptLayout
-from .reasoning import GripperState
+from lerobot_cotinyvla.policy.prompt_layout import PromptLayout
+from lerobot_cotinyvla.reasoning import GripperState
 
 # Step numbers a Phase may take when the PLAN is missing or does not parse.
 UNPLANNED_STEP_CHOICES = 9

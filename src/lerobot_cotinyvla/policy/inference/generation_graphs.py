@@ -22,8 +22,8 @@ import logging
 import torch
 from transformers.cache_utils import LinearAttentionLayer, StaticCache, StaticLayer
 
-from .configuration_cotinyvla import CoTinyVLAConfig
-from .vla_model import CoTinyVLAModel
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
 
 logger = logging.getLogger(__name__)
 

@@ -12,12 +12,13 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
-from .backbone import save_backbone_files
-from .configuration_cotinyvla import CoTinyVLAConfig
-from .cot_columns import CoTLabelIndex
-from .inference import ClosedLoopEngine, summarize_chunks
-from .training_stream import TrainingStreamBuilder
-from .vla_model import CoTinyVLAModel
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.policy.backbone import save_backbone_files
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
+from lerobot_cotinyvla.policy.inference.records import summarize_chunks
+from lerobot_cotinyvla.policy.training_stream import TrainingStreamBuilder
+from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
 
 BACKBONE_FOLDER = "backbone"
 

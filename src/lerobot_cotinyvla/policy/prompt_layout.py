@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 from transformers import PreTrainedTokenizerBase
 
-from .reasoning import ACTION_QUERY_TOKEN, PLAN_END, PLAN_START, PROPRIO_TOKEN, THINK_END, THINK_START
+from lerobot_cotinyvla.reasoning import ACTION_QUERY_TOKEN, PLAN_END, PLAN_START, PROPRIO_TOKEN, THINK_END, THINK_START
 
 VIEW_MARKER_NAMES = {"third": "Third", "wrist": "Wrist"}
 

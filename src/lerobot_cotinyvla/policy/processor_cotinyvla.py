@@ -24,8 +24,8 @@ from lerobot.processor import (
 from lerobot.utils.constants import OBS_STATE
 from transformers.models.qwen2_vl import Qwen2VLImageProcessor
 
-from .backbone import load_processor
-from .configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.backbone import load_processor
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
 # Keys the vision step adds to the observation (batch-first tensors).
 PIXEL_VALUES = "observation.cotinyvla.pixel_values"  # (B, frames * views, patches, patch_dim)

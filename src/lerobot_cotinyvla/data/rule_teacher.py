@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cot_columns import labelled_chunk_starts
-from .reasoning import GripperState, Think, gripper_gap_from_state, gripper_state_from_gap
+from lerobot_cotinyvla.data.cot_columns import labelled_chunk_starts
+from lerobot_cotinyvla.reasoning import GripperState, Think, gripper_gap_from_state, gripper_state_from_gap
 
 _CLAUSE_VERBS = ("pick up", "place", "put", "open", "close", "turn on", "push")
 _RELATIONS = ("on top of", "to the front of", "to the right of", "to the left of", "inside", "into", "in", "on")

@@ -20,8 +20,8 @@ import numpy as np
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from .cot_columns import episode_rows, labelled_chunk_starts, write_cot_columns
-from .reasoning import gripper_gap_from_state, gripper_state_from_gap
+from lerobot_cotinyvla.data.cot_columns import episode_rows, labelled_chunk_starts, write_cot_columns
+from lerobot_cotinyvla.reasoning import gripper_gap_from_state, gripper_state_from_gap
 
 logger = logging.getLogger(__name__)
 
@@ -163,7 +163,7 @@ def annotate(
 
 
 def rule_labeller(chunk_size: int = 8) -> EpisodeLabeller:
-    from .rule_teacher import think_labels
+    from lerobot_cotinyvla.data.rule_teacher import think_labels
 
     return lambda episode: think_labels(episode.instruction, episode.states, episode.fps, chunk_size)
 

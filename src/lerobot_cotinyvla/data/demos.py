@@ -18,9 +18,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .libero_sim import make_task_env, policy_observation, suite_instructions
-from .rule_teacher import plan_units
-from .scripted_expert import PickPlaceExpert
+from lerobot_cotinyvla.data.rule_teacher import plan_units
+from lerobot_cotinyvla.data.scripted_expert import PickPlaceExpert
+from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, suite_instructions
 
 THIRD_PERSON_KEY = "observation.images.image"
 WRIST_KEY = "observation.images.image2"

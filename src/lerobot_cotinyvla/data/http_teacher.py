@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .reasoning import GripperState, ReasoningFormatError, Think, format_plan, parse_think
+from lerobot_cotinyvla.reasoning import GripperState, ReasoningFormatError, Think, format_plan, parse_think
 
 logger = logging.getLogger(__name__)
 
@@ -148,7 +148,7 @@ def parse_think_reply(text: str, num_plan_steps: int, gripper_hint: GripperState
 
 
 def parse_paraphrase_reply(text: str, instruction: str, count: int) -> list[str]:
-    from .paraphrase import is_executable
+    from lerobot_cotinyvla.data.paraphrase import is_executable
 
     paraphrases = _json_object(text).get("paraphrases")
     if not isinstance(paraphrases, list) or len({p for p in paraphrases if isinstance(p, str)}) < count:

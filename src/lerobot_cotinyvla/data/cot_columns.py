@@ -31,7 +31,7 @@ from lerobot.datasets.language import (
 )
 from lerobot.datasets.language_render import active_at
 
-from .reasoning import format_plan, parse_plan, parse_think
+from lerobot_cotinyvla.reasoning import format_plan, parse_plan, parse_think
 
 INFO_PATH = Path("meta/info.json")
 THINK_LABELS_PER_EPISODE = 10

@@ -1,8 +1,9 @@
 """Learning-rate schedule of the paper: linear warmup over a fraction of the run (3%), then constant.
 
 LeRobot's schedulers take warmup as a step count; the paper gives it as a share of the run, so this
-scheduler reads `num_training_steps` (`--steps`) when it is built. The paper does not say what follows
-the warmup; we keep the rate constant.
+config reads `num_training_steps` (`--steps`) when it is built and hands the step count to
+transformers' `get_constant_schedule_with_warmup` (rate 0 at the first step, the full rate after the
+warmup). The paper does not say what follows the warmup; we keep the rate constant.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 from lerobot.optim.schedulers import LRSchedulerConfig
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
+from transformers import get_constant_schedule_with_warmup
 
 
 @LRSchedulerConfig.register_subclass("warmup_ratio_constant")
@@ -29,9 +31,4 @@ class WarmupRatioSchedulerConfig(LRSchedulerConfig):
     def build(self, optimizer: Optimizer, num_training_steps: int) -> LambdaLR:
         if not 0.0 <= self.warmup_ratio < 1.0:
             raise ValueError(f"scheduler.warmup_ratio: expected a fraction in [0, 1), got {self.warmup_ratio}")
-        warmup = self.warmup_steps(num_training_steps)
-
-        def lr_factor(step: int) -> float:
-            return min(1.0, (step + 1) / warmup) if warmup > 0 else 1.0
-
-        return LambdaLR(optimizer, lr_factor)
+        return get_constant_schedule_with_warmup(optimizer, self.warmup_steps(num_training_steps))

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .paraphrase import paraphrases_for
+from lerobot_cotinyvla.data.paraphrase import paraphrases_for
 
 INTERVENTIONS = {
     "none": "the policy as trained",

@@ -17,53 +17,24 @@ from __future__ import annotations
 
 import copy
 import logging
-import statistics
 import time
-from collections import defaultdict, deque
+from collections import deque
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 import torch
 from transformers.cache_utils import Cache
 
-from .configuration_cotinyvla import CoTinyVLAConfig
-from .decoding import SchemaThinkDecoder, Span, StreamCursor, greedy_span
-from .generation_graphs import GenerationGraphs
-from .interventions import Frame, Intervention, stack_frames
-from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
-from .reasoning import ReasoningFormatError, parse_plan, parse_think
-from .vla_model import CoTinyVLAModel, StreamInputs
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.inference.decoding import SchemaThinkDecoder, Span, StreamCursor, greedy_span
+from lerobot_cotinyvla.policy.inference.generation_graphs import GenerationGraphs
+from lerobot_cotinyvla.policy.inference.interventions import Frame, Intervention, stack_frames
+from lerobot_cotinyvla.policy.inference.records import STAGES, ChunkRecord, StageTimer
+from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
+from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel, StreamInputs
+from lerobot_cotinyvla.reasoning import ReasoningFormatError, parse_plan, parse_think
 
 logger = logging.getLogger(__name__)
-
-STAGES = ("preprocessing", "plan", "vision_language", "generation", "projector", "action_head")
-
-
-@dataclass
-class ChunkRecord:
-    """What the policy produced for one chunk, and what it cost, for logs and reports.
-
-    ``stage_seconds``: host-side preparation ("preprocessing"), the episode prefix with its PLAN
-    ("plan", first chunk only), the forward pass of the frames that arrived with this observation and
-    the chunk segment ("vision_language", which contains the "projector"), THINK decoding
-    ("generation": the passes after the first, and every logits projection) and the "action_head".
-    ``forward_passes`` counts the passes made when the chunk was due (PLAN included on the first
-    chunk). ``streamed_frame_seconds`` is the frame ingestion done in the steps before the chunk was
-    due, while the previous chunk executed.
-    """
-
-    plan: str | None
-    think: str | None
-    think_ids: list[int] | None
-    generated_tokens: int
-    forward_passes: int
-    truncated: bool
-    malformed: bool
-    initial: bool
-    seconds: float
-    stage_seconds: dict[str, float]
-    streamed_frame_seconds: float
-    peak_memory_bytes: int | None
 
 
 @dataclass
@@ -107,54 +78,9 @@ class EpisodeState:
     chunks: list[ChunkRecord] = field(default_factory=list)
 
 
-def summarize_chunks(episodes: list[list[ChunkRecord]]) -> dict:
-    """Totals and medians over the chunks of some episodes: what an evaluation report needs."""
-    chunks = [chunk for episode in episodes for chunk in episode]
-    steady = [chunk for chunk in chunks if not chunk.initial]
-    initial = [chunk for chunk in chunks if chunk.initial]
-
-    def median(values: list[float]) -> float | None:
-        return statistics.median(values) if values else None
-
-    return {
-        "episodes": len(episodes),
-        "chunks": len(chunks),
-        "truncated_spans": sum(chunk.truncated for chunk in chunks),
-        "malformed_spans": sum(chunk.malformed for chunk in chunks),
-        "initial_chunk_median_s": median([chunk.seconds for chunk in initial]),
-        "steady_chunk_median_s": median([chunk.seconds for chunk in steady]),
-        "generated_tokens_per_chunk": median([chunk.generated_tokens for chunk in steady]),
-        "forward_passes_per_chunk": median([chunk.forward_passes for chunk in steady]),
-        "stage_median_s": {name: median([chunk.stage_seconds[name] for chunk in steady]) for name in STAGES},
-        "peak_memory_bytes": max((chunk.peak_memory_bytes or 0 for chunk in chunks), default=0) or None,
-    }
-
-
 def frame_at(frames: deque[Frame], newest_step: int, step: int) -> Frame:
     """The frame of environment ``step`` in a window whose last frame is from ``newest_step``."""
     return frames[len(frames) - 1 - (newest_step - step)]
-
-
-class StageTimer:
-    """Seconds per stage of one chunk (synchronising the GPU at stage boundaries)."""
-
-    def __init__(self, device: torch.device):
-        self.device = device
-        self.seconds: dict[str, float] = defaultdict(float)
-
-    @contextmanager
-    def stage(self, name: str):
-        self.sync()
-        started = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.sync()
-            self.seconds[name] += time.perf_counter() - started
-
-    def sync(self) -> None:
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
 
 
 class ClosedLoopEngine:

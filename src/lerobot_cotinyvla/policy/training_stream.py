@@ -14,12 +14,12 @@ import torch
 from lerobot.datasets.language import LANGUAGE_PERSISTENT
 from torch.nn.utils.rnn import pad_sequence
 
-from .configuration_cotinyvla import CoTinyVLAConfig
-from .cot_columns import CoTLabelIndex, CoTLabels, labels_at
-from .processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
-from .prompt_layout import PromptLayout, TokenSegment
-from .reasoning import parse_plan, parse_think
-from .vla_model import StreamInputs
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex, CoTLabels, labels_at
+from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
+from lerobot_cotinyvla.policy.prompt_layout import PromptLayout, TokenSegment
+from lerobot_cotinyvla.policy.vla_model import StreamInputs
+from lerobot_cotinyvla.reasoning import parse_plan, parse_think
 
 
 class TrainingStreamBuilder:

@@ -1,0 +1,1 @@
+"""Simulator environments: LIBERO set-up and the observations it hands a policy."""

@@ -1,0 +1,55 @@
+"""The package reads by concern: sibling subpackages never import each other in a circle."""
+
+import ast
+import itertools
+from pathlib import Path
+
+import lerobot_cotinyvla
+
+PACKAGE_ROOT = Path(lerobot_cotinyvla.__file__).parent
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every `lerobot_cotinyvla...` module a file imports, at module level or inside functions."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+        elif isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+    return {name for name in names if name.startswith("lerobot_cotinyvla.")}
+
+
+def sibling_dependencies(package: Path) -> dict[str, set[str]]:
+    """For each subpackage of ``package``: the sibling subpackages its files import."""
+    prefix = ".".join(("lerobot_cotinyvla", *package.relative_to(PACKAGE_ROOT).parts)).rstrip(".")
+    children = sorted(p.name for p in package.iterdir() if (p / "__init__.py").is_file())
+    dependencies = {}
+    for child in children:
+        imported = set().union(*(imported_modules(f) for f in (package / child).rglob("*.py")))
+        dependencies[child] = {
+            other for other in children if other != child and any(m.startswith(f"{prefix}.{other}") for m in imported)
+        }
+    return dependencies
+
+
+def test_no_two_sibling_subpackages_import_each_other():
+    packages = [PACKAGE_ROOT] + [p.parent for p in PACKAGE_ROOT.rglob("__init__.py") if p.parent != PACKAGE_ROOT]
+    for package in packages:
+        dependencies = sibling_dependencies(package)
+        for a, b in itertools.combinations(dependencies, 2):
+            assert not (b in dependencies[a] and a in dependencies[b]), f"{package.name}: {a} and {b} import each other"
+    top = sibling_dependencies(PACKAGE_ROOT)
+    assert set(top) == {"bench", "data", "envs", "policy"}
+    assert top["envs"] == set() and "policy" not in top["data"]  # the data tools and envs stand without the policy
+
+
+def test_every_subpackage_says_what_it_is_and_no_module_is_long():
+    for init in PACKAGE_ROOT.rglob("__init__.py"):
+        assert ast.get_docstring(ast.parse(init.read_text())), f"{init} has no docstring"
+    long = {
+        str(p.relative_to(PACKAGE_ROOT)): n
+        for p in PACKAGE_ROOT.rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > 420
+    }
+    assert not long, f"modules over 420 lines: {long}"
