@@ -1,6 +1,8 @@
 """Bad input fails early with a message that names the field and what was expected."""
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -72,22 +74,6 @@ def test_dataset_without_cot_columns_is_rejected_before_training(make_config, tm
     check_dataset_fits(make_config(use_plan=False, use_think=False), meta)
 
 
-def test_dataset_fps_other_than_the_env_asks_for_dataset_fps(make_config, tmp_path):
-    from datasets_for_tests import build_dataset
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-
-    root = build_dataset(tmp_path / "tenfps", episodes=1, frames=4, fps=10)
-    meta = LeRobotDatasetMetadata("local/cotinyvla_test", root=root)
-    with pytest.raises(ValueError, match="recorded at 10 fps.*--policy.dataset_fps=10"):
-        check_dataset_fits(make_config(), meta)
-
-
-def test_frame_stride_that_is_not_a_whole_number_of_dataset_frames(make_config):
-    with pytest.raises(ValueError, match=r"frame_stride: 1 env step\(s\).*0.5 frames.*--policy.frame_stride=2"):
-        make_config(dataset_fps=10)
-    assert make_config(dataset_fps=10, frame_stride=2).observation_delta_indices == [-7, -6, -5, -4, -3, -2, -1, 0]
-
-
 def test_backbone_folder_that_is_not_qwen3_5(tmp_path, tiny_backbone, make_config):
     import shutil
 
@@ -136,3 +122,18 @@ def test_paraphrase_of_an_instruction_outside_the_lexicon(make_config, stats):
     preprocessor, _ = make_cotinyvla_pre_post_processors(config, stats)
     with pytest.raises(ValueError, match=r"no paraphrase of 'juggle three oranges'.*--policy.intervention_text"):
         policy.select_action(preprocessor(env_observation(task="juggle three oranges")))
+
+
+def test_a_checkpoint_missing_a_tensor_or_holding_a_stray_one_is_refused_naming_both(tmp_path):
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    checkpoint = shutil.copytree(Path(__file__).parent / "data" / "checkpoint_v0_1_flat_layout", tmp_path / "ckpt")
+    tensors = load_file(checkpoint / "model.safetensors")
+    removed = next(name for name in tensors if "layers.0.mlp.down_proj" in name)
+    del tensors[removed]
+    tensors["model.stray_weight"] = torch.zeros(1)
+    save_file(tensors, checkpoint / "model.safetensors", metadata={"format": "pt"})
+    with pytest.raises(RuntimeError, match=rf"Missing key.*{re.escape(removed)}(.|\n)*Unexpected key.*stray_weight"):
+        CoTinyVLAPolicy.from_pretrained(checkpoint)

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
 
@@ -103,3 +104,32 @@ def test_resume_continues_from_the_last_step(trained):
     steps = [int(s) for s in re.findall(r"step:(\d+) ", output)]
     assert steps == [4, 5]
     assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
+
+
+def test_bfloat16_training_keeps_float32_weights_that_every_step_moves(tmp_path, tiny_backbone, dataset_root):
+    from safetensors.torch import load_file
+
+    run(
+        [
+            "--policy.type=cotinyvla",
+            f"--policy.backbone={tiny_backbone}",
+            "--policy.device=cpu",
+            "--policy.dtype=bfloat16",  # Accelerate's bf16 autocast; the weights stay float32
+            "--policy.image_size=64",
+            "--policy.proprio_hidden_dim=32",
+            "--policy.action_head_hidden_dim=32",
+            "--steps=4",
+            "--save_freq=2",
+            f"--output_dir={tmp_path / 'run'}",
+            *common(dataset_root),
+        ],
+        cwd=tmp_path,
+    )
+    before, after = (
+        load_file(tmp_path / "run" / "checkpoints" / step / "pretrained_model" / "model.safetensors")
+        for step in ("000002", "000004")
+    )
+    backbone = [name for name in after if name.startswith("model.backbone.")]
+    assert {after[name].dtype for name in backbone} == {torch.float32}
+    changed = sum(int((after[name] != before[name]).sum()) for name in backbone)
+    assert changed / sum(after[name].numel() for name in backbone) > 0.95  # bf16 storage moved ~15-30%

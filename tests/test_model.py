@@ -196,11 +196,35 @@ def test_a_checkpoint_loads_without_its_base_backbone(make_config, stats, tmp_pa
     torch.testing.assert_close(loaded.predict_action_chunk(observation), expected)
 
 
-def test_bfloat16_backbone_trains(make_config, stats):
-    policy, pre, _ = build(make_config, stats, dtype="bfloat16", gradient_checkpointing=True)
-    assert policy.model.backbone.dtype == torch.bfloat16
+def test_bfloat16_training_keeps_float32_masters_that_every_step_moves(make_config, stats, dataset_root):
+    """At the paper's 2e-5, bf16-stored weights mostly do not move (29.9% of the backbone's elements in
+    ten steps); float32 masters under bf16 autocast all do, and both loss parts fall. (On the CPU, bf16
+    autocast is far slower than float32 for the tiny model: hence four steps.)"""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    torch.manual_seed(0)
+    config = make_config(dtype="bfloat16", paraphrase_prob=0.0, image_size=64)
+    policy = CoTinyVLAPolicy(config, dataset_meta=LeRobotDatasetMetadata("local/cotinyvla_test", root=dataset_root))
+    assert {p.dtype for p in policy.model.parameters()} == {torch.float32}
+    pre, _ = make_cotinyvla_pre_post_processors(config, stats)
+    batch = training_batch(pre, raw_training_batch(batch_size=2))
+    optimizer = config.get_optimizer_preset().build(policy.get_optim_params())
+    initial = {name: p.detach().clone() for name, p in policy.model.backbone.named_parameters()}
     policy.train()
-    loss, _ = policy.forward(training_batch(pre, raw_training_batch(batch_size=1)))
-    loss.backward()
-    assert torch.isfinite(loss)
-    assert policy.model.action_head[0].weight.grad.abs().sum() > 0
+    losses = []
+    for _ in range(4):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            loss, info = policy.forward(batch)
+        loss.backward()
+        optimizer.step()
+        optimizer.zero_grad()
+        losses.append((info["action_l1"], info["reasoning_ce"]))
+    changed = sum(int((p.detach() != initial[name]).sum()) for name, p in policy.model.backbone.named_parameters())
+    assert changed / sum(p.numel() for p in initial.values()) > 0.95
+    assert losses[-1][0] < losses[0][0] and losses[-1][1] < losses[0][1]
+
+
+def test_a_policy_built_for_inference_stores_its_weights_in_bfloat16(make_config, stats):
+    policy, pre, _ = build(make_config, stats, dtype="bfloat16")
+    assert policy.model.backbone.dtype == torch.bfloat16 and policy.model.reasoning_embeddings.dtype == torch.bfloat16
+    assert policy.predict_action_chunk(pre(env_observation())).shape == (1, 8, 7)

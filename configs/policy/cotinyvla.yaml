@@ -2,7 +2,7 @@
 # 224x224, episode PLAN + chunk THINK, paraphrase swap p=0.8, loss 1.0 * L1 + 0.1 * CE,
 # AdamW 2e-5 (backbone) / 1e-4 (heads), 3% linear warmup, bf16 with gradient checkpointing.
 #   lerobot-train --config_path=configs/policy/cotinyvla.yaml \
-#     --dataset.repo_id=HuggingFaceVLA/libero --policy.dataset_fps=10 --policy.frame_stride=2 ...
+#     --dataset.repo_id=HuggingFaceVLA/libero ...   (rows are control steps whatever the fps label)
 policy:
   type: cotinyvla
   backbone: Qwen/Qwen3.5-0.8B

@@ -28,11 +28,18 @@ class CoTinyVLAConfig(PreTrainedConfig):
             tiny one for CPU runs and tests).
         third_person_camera / wrist_camera: dataset or env keys of the two views; use `--rename_map` when
             your dataset names them differently.
-        dataset_fps / frame_stride: frames are spaced `frame_stride` *environment* steps apart
-            (env_fps Hz). When the dataset is recorded at another rate (the public LIBERO LeRobot
-            datasets are 10 fps, the LIBERO env runs at 20 Hz), set `dataset_fps` and a `frame_stride`
-            that is a whole number of dataset frames.
-        dtype, gradient_checkpointing, freeze_vision_encoder: memory and speed knobs for real training.
+        frame_stride: history frames are `frame_stride` control steps apart (env steps at env_fps
+            Hz), in training and in evaluation alike; 1 (default) is the paper's eight consecutive
+            control steps (0.4 s at LIBERO's 20 Hz). A dataset row is taken to be one control step,
+            whatever fps its `meta/info.json` states: the public LIBERO LeRobot datasets are labelled
+            10 fps but hold one row per 20 Hz step, and policies execute their chunks one row per step.
+        dataset_fps: only for a dataset whose rows really are subsampled from the controller: the rate
+            its rows were recorded at (e.g. 10 for every other step of a 20 Hz controller). A row is
+            then env_fps / dataset_fps control steps, and frame_stride must span whole rows.
+        dtype: the compute dtype. Training keeps float32 master weights and computes in dtype under
+            autocast (lerobot-train's Accelerate mixed precision follows it); inference (lerobot-eval)
+            stores the weights in dtype.
+        gradient_checkpointing, freeze_vision_encoder: memory and speed knobs for real training.
 
     Ablation switches (one config file per row of the paper's ablation table in `configs/policy/`):
         views: "both", "third" (third-person only) or "wrist" (wrist only).
@@ -166,18 +173,22 @@ class CoTinyVLAConfig(PreTrainedConfig):
             if self.static_cache_tokens < 1:
                 raise ValueError(f"static_cache_tokens: expected at least 1, got {self.static_cache_tokens}")
         Intervention(self.test_time_intervention, self.intervention_text)  # validates the names
-        self.frame_stride_in_dataset_frames  # noqa: B018  (validates frame_stride against the fps)
+        self.frame_stride_in_dataset_rows  # noqa: B018  (validates frame_stride against dataset_fps)
 
     @property
-    def frame_stride_in_dataset_frames(self) -> int:
-        """Dataset frames between two history frames; frame spacing is defined in environment steps."""
-        dataset_fps = self.dataset_fps or self.env_fps
-        stride = Fraction(self.frame_stride * dataset_fps, self.env_fps)
+    def control_steps_per_row(self) -> Fraction:
+        """Control steps a dataset row spans: 1 unless `dataset_fps` says the rows are subsampled."""
+        return Fraction(self.env_fps, self.dataset_fps or self.env_fps)
+
+    @property
+    def frame_stride_in_dataset_rows(self) -> int:
+        """Dataset rows between two history frames (frame_stride is in control steps)."""
+        stride = self.frame_stride / self.control_steps_per_row
         if stride.denominator != 1 or stride < 1:
             raise ValueError(
-                f"frame_stride: {self.frame_stride} env step(s) at env_fps={self.env_fps} is {float(stride)} frames "
-                f"of a {dataset_fps} fps dataset; choose frame_stride so that frame_stride * dataset_fps / env_fps "
-                f"is a whole number (e.g. --policy.frame_stride={self.env_fps // dataset_fps or 1})"
+                f"frame_stride: {self.frame_stride} control step(s) is {float(stride)} rows of a dataset recorded at "
+                f"dataset_fps={self.dataset_fps} from a {self.env_fps} Hz controller; choose a frame_stride that "
+                f"spans whole rows (e.g. --policy.frame_stride={int(self.control_steps_per_row)})"
             )
         return int(stride)
 
@@ -197,7 +208,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
 
     @property
     def observation_delta_indices(self) -> list[int]:
-        stride = self.frame_stride_in_dataset_frames
+        stride = self.frame_stride_in_dataset_rows
         return [-(self.frames_per_view - 1 - i) * stride for i in range(self.frames_per_view)]
 
     @property

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import torch
@@ -21,6 +22,7 @@ from lerobot_cotinyvla.policy.training_stream import TrainingStreamBuilder
 from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
 
 BACKBONE_FOLDER = "backbone"
+logger = logging.getLogger(__name__)
 
 
 class CoTinyVLAPolicy(PreTrainedPolicy):
@@ -37,12 +39,14 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
     ):
         super().__init__(config)
         config.validate_features()
+        # LeRobot hands the dataset's metadata exactly when it builds a policy to train (fresh,
+        # --policy.path or --resume): then the weights are float32 masters (see CoTinyVLAModel).
         label_index = None
         if dataset_meta is not None:
             check_dataset_fits(config, dataset_meta)
             if dataset_meta.has_language_columns:
                 label_index = CoTLabelIndex.from_dataset(dataset_meta.root)
-        self.model = CoTinyVLAModel(config, backbone_dir)
+        self.model = CoTinyVLAModel(config, backbone_dir, master_weights=dataset_meta is not None)
         self.training_streams = TrainingStreamBuilder(self.model.layout, config, label_index)
         self.engine = ClosedLoopEngine(self.model, config)
 
@@ -118,10 +122,19 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(
-        cls, pretrained_name_or_path: str | Path, *, config: PreTrainedConfig | None = None, **kwargs
+        cls,
+        pretrained_name_or_path: str | Path,
+        *,
+        config: PreTrainedConfig | None = None,
+        strict: bool = True,
+        **kwargs,
     ) -> CoTinyVLAPolicy:
         """Load a checkpoint: the architecture and tokenizer come from its `backbone/` folder, so the base
-        backbone's weights are never fetched again."""
+        backbone's weights are never fetched again.
+
+        Strict by default (LeRobot's default is not): a checkpoint that lacks a tensor of the policy, or
+        holds one it does not have, raises and names them, instead of leaving random weights behind a
+        log line. Tied weights (the backbone's lm_head) are saved once and count as present."""
         path = Path(pretrained_name_or_path)
         if path.is_dir():
             backbone_dir = path / BACKBONE_FOLDER
@@ -141,17 +154,21 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             )
         if config is None:
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **kwargs)
-        return super().from_pretrained(pretrained_name_or_path, config=config, backbone_dir=backbone_dir, **kwargs)
+        return super().from_pretrained(
+            pretrained_name_or_path, config=config, strict=strict, backbone_dir=backbone_dir, **kwargs
+        )
 
 
 def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:
     """Errors a user can act on before the first training step."""
-    expected_fps = config.dataset_fps or config.env_fps
-    if int(dataset_meta.fps) != expected_fps:
-        raise ValueError(
-            f"dataset is recorded at {dataset_meta.fps} fps but the policy assumes {expected_fps} fps "
-            f"(dataset_fps={config.dataset_fps}, env_fps={config.env_fps}); pass --policy.dataset_fps="
-            f"{dataset_meta.fps} and a frame_stride that spans whole dataset frames (frame spacing is in env steps)"
+    if config.dataset_fps is None and int(dataset_meta.fps) != config.env_fps:
+        logger.info(
+            "dataset %s is labelled %s fps; its rows are taken as %s Hz control steps (history frames %s step(s) "
+            "apart). Set --policy.dataset_fps only if its rows really are subsampled from the controller.",
+            dataset_meta.repo_id,
+            dataset_meta.fps,
+            config.env_fps,
+            config.frame_stride,
         )
     if (config.use_plan or config.use_think) and not dataset_meta.has_language_columns:
         raise ValueError(

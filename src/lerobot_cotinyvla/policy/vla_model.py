@@ -42,10 +42,17 @@ class CoTinyVLAModel(nn.Module):
     when the backbone ties its embeddings, separate rows otherwise.
     """
 
-    def __init__(self, config: CoTinyVLAConfig, backbone_dir: Path | None = None):
+    def __init__(self, config: CoTinyVLAConfig, backbone_dir: Path | None = None, master_weights: bool = False):
+        """``master_weights``: keep every weight in float32 whatever `config.dtype`, for training.
+
+        An AdamW step at the backbone's 2e-5 is below half a bfloat16 rounding step of a weight of
+        magnitude 0.02, so weights stored in bfloat16 would mostly not move. Training therefore keeps
+        float32 weights and computes in `config.dtype` under autocast (lerobot-train's Accelerate
+        mixed precision follows `policy.dtype`); inference stores them in `config.dtype`.
+        """
         super().__init__()
         self.config = config
-        dtype = torch.bfloat16 if config.dtype == "bfloat16" else torch.float32
+        dtype = torch.float32 if master_weights or config.dtype == "float32" else torch.bfloat16
         if backbone_dir is not None:
             self.backbone, self.processor = build_backbone(str(backbone_dir), load_weights=False, dtype=dtype)
         else:
