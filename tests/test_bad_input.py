@@ -137,3 +137,31 @@ def test_a_checkpoint_missing_a_tensor_or_holding_a_stray_one_is_refused_naming_
     save_file(tensors, checkpoint / "model.safetensors", metadata={"format": "pt"})
     with pytest.raises(RuntimeError, match=rf"Missing key.*{re.escape(removed)}(.|\n)*Unexpected key.*stray_weight"):
         CoTinyVLAPolicy.from_pretrained(checkpoint)
+
+
+def test_a_paraphrase_probability_without_paraphrases_to_swap_in_is_refused(make_config, tmp_path):
+    from datasets_for_tests import build_dataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    plain = LeRobotDatasetMetadata(
+        "local/cotinyvla_test", root=build_dataset(tmp_path / "plain", frames=4, with_cot=False)
+    )
+    no_cot = dict(use_plan=False, use_think=False)
+    with pytest.raises(
+        ValueError, match=r"paraphrase_prob=0.8 but .* no paraphrase \('task_aug'\) rows.*cotinyvla annotate"
+    ):
+        CoTinyVLAPolicy(make_config(**no_cot), dataset_meta=plain)
+    CoTinyVLAPolicy(make_config(**no_cot, paraphrase_prob=0.0), dataset_meta=plain)
+
+
+def test_the_no_cot_ablation_swaps_in_the_datasets_paraphrases(make_config, stats, dataset_root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    config = make_config(use_plan=False, use_think=False, paraphrase_prob=1.0)
+    policy = CoTinyVLAPolicy(config, dataset_meta=LeRobotDatasetMetadata("local/cotinyvla_test", root=dataset_root))
+    raw = raw_training_batch(batch_size=1)
+    del raw["language_persistent"]  # as lerobot-train's collate hands it: labels come from the dataset files
+    preprocessor, _ = make_cotinyvla_pre_post_processors(config, stats)
+    inputs, _ = policy.training_streams.build(preprocessor(raw))
+    text = policy.model.layout.tokenizer.decode(inputs.input_ids[0])
+    assert "Instruction: could you " in text or "Instruction: please " in text

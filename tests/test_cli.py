@@ -24,3 +24,24 @@ def test_tiny_backbone_writes_a_loadable_qwen3_5(tmp_path):
         [{"role": "user", "content": "hi"}], tokenize=False, add_generation_prompt=True
     )
     assert not list(tmp_path.glob(".tiny.*"))  # no staging folder left behind
+
+
+def test_tiny_backbone_never_deletes_a_folder_it_did_not_write(tmp_path):
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("a user's file")
+    for flags in ([], ["--overwrite"]):
+        result = subprocess.run([COTINYVLA, "tiny-backbone", str(folder), *flags], capture_output=True, text=True)
+        assert result.returncode != 0 and "was not written by `cotinyvla tiny-backbone`" in result.stderr
+    assert (folder / "notes.txt").read_text() == "a user's file"
+
+
+def test_tiny_backbone_replaces_its_own_folder_only_when_asked(tmp_path):
+    folder = tmp_path / "tiny"
+    subprocess.run([COTINYVLA, "tiny-backbone", str(folder)], check=True, capture_output=True)
+    again = subprocess.run([COTINYVLA, "tiny-backbone", str(folder), "--seed", "1"], capture_output=True, text=True)
+    assert again.returncode != 0 and "pass --overwrite" in again.stderr
+    subprocess.run(
+        [COTINYVLA, "tiny-backbone", str(folder), "--seed", "1", "--overwrite"], check=True, capture_output=True
+    )
+    assert (folder / ".cotinyvla-tiny-backbone").read_text() == "seed 1\n"

@@ -50,4 +50,6 @@ def test_env_configs_use_the_papers_step_budgets(suite, budget):
     assert env.pop("type") == "libero"
     libero = LiberoEnv(**env)
     assert (libero.task, libero.episode_length) == (f"libero_{suite}", budget)
+    # rendered at the public LIBERO datasets' (and our demos') resolution, not LeRobot's 360x360
+    assert (libero.observation_height, libero.observation_width) == (256, 256)
     assert config["eval"]["n_episodes"] == 50

@@ -103,6 +103,10 @@ def test_resume_continues_from_the_last_step(trained):
     output = run([f"--config_path={config}", "--resume=true", "--steps=5"], cwd=work)
     steps = [int(s) for s in re.findall(r"step:(\d+) ", output)]
     assert steps == [4, 5]
+    from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+
+    resumed = CoTinyVLAPolicy.from_pretrained(work / "run" / "checkpoints" / "000005" / "pretrained_model")
+    assert resumed.training_streams.step == 5  # 3 steps before the resume, 2 after: the draws continue
     assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
 
 

@@ -117,6 +117,48 @@ def test_paraphrase_probability_swaps_the_instruction(make_config, stats):
     assert "Instruction: pick up the bowl\n" in policy.model.layout.tokenizer.decode(inputs.input_ids[0])
 
 
+def test_paraphrase_draws_depend_on_the_sample_the_step_and_the_rank(make_config, stats):
+    policy, _, _ = build(make_config, stats, paraphrase_prob=0.8)
+    streams = policy.training_streams
+    paraphrases = [f"paraphrase {k}" for k in range(20)]
+
+    def draws(step: int, rank: int) -> list[str]:
+        streams.step = step
+        return [streams.instruction("task", paraphrases, index, rank) for index in range(200)]
+
+    first = draws(step=3, rank=0)
+    assert first == draws(step=3, rank=0)  # a pure function: a resumed run redraws exactly this
+    assert 0.7 < sum(d != "task" for d in first) / len(first) < 0.9
+    assert len(set(first)) > 10
+    for other in (draws(step=4, rank=0), draws(step=3, rank=1)):
+        assert sum(a != b for a, b in zip(first, other, strict=True)) > 50
+
+
+def test_a_checkpoint_of_a_training_run_restores_the_step_of_its_paraphrase_draws(make_config, stats, tmp_path):
+    policy, _, _ = build(make_config, stats)
+    for _ in range(5):
+        policy.update()  # what lerobot-train calls after every optimizer step
+    checkpoint = tmp_path / "checkpoints" / "000005"
+    policy.save_pretrained(checkpoint / "pretrained_model")
+    (checkpoint / "training_state").mkdir()
+    (checkpoint / "training_state" / "training_step.json").write_text('{"step": 5}')
+    assert CoTinyVLAPolicy.from_pretrained(checkpoint / "pretrained_model").training_streams.step == 5
+
+
+def test_an_observation_asked_for_twice_joins_the_frame_history_once(make_config, stats):
+    policy, pre, _ = build(make_config, stats)
+    observation = pre(env_observation(seed=1))
+    first = policy.predict_action_chunk(observation)
+    second = policy.predict_action_chunk(observation)
+    assert policy.engine.episodes[0].step == 0
+    torch.testing.assert_close(second, first)
+    policy.select_action(observation)  # the same observation once more: still step 0
+    assert policy.engine.episodes[0].step == 0
+    policy.select_action(observation)  # a new step that looks the same (a still scene) is a new step
+    policy.select_action(pre(env_observation(seed=2)))
+    assert policy.engine.episodes[0].step == 2
+
+
 def test_select_action_returns_one_action_in_the_dataset_range(make_config, stats):
     policy, pre, post = build(make_config, stats)
     action = post(policy.select_action(pre(env_observation())))
@@ -151,14 +193,37 @@ def test_save_and_load_give_identical_actions(make_config, stats, tmp_path):
 
 def test_optimizer_groups_use_the_papers_two_learning_rates(make_config, stats):
     policy, _, _ = build(make_config, stats)
-    backbone_group, head_group = policy.get_optim_params()
-    assert backbone_group["lr"] == 2e-5 and head_group["lr"] == 1e-4
-    head_ids = {id(p) for p in head_group["params"]}
-    assert id(policy.model.reasoning_embeddings) in head_ids
-    assert id(policy.model.action_head[0].weight) in head_ids
-    assert id(policy.model.backbone.get_input_embeddings().weight) not in head_ids
-    total = sum(p.numel() for p in policy.parameters() if p.requires_grad)
-    assert sum(p.numel() for g in (backbone_group, head_group) for p in g["params"]) == total
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    rate_of = {id(p): group["lr"] for group in optimizer.param_groups for p in group["params"]}
+    assert rate_of[id(policy.model.reasoning_embeddings)] == 1e-4
+    assert rate_of[id(policy.model.action_head[0].weight)] == 1e-4
+    assert rate_of[id(policy.model.backbone.get_input_embeddings().weight)] == 2e-5
+    trainable = [p for p in policy.parameters() if p.requires_grad]
+    assert len(rate_of) == len(trainable)  # every trainable parameter in exactly one group
+
+
+def test_weight_decay_skips_biases_norms_and_embeddings(make_config, stats):
+    policy, _, _ = build(make_config, stats)
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    decay_of = {id(p): group["weight_decay"] for group in optimizer.param_groups for p in group["params"]}
+    model = policy.model
+    text = model.backbone.model.language_model
+    for undecayed in (
+        model.reasoning_embeddings,
+        text.embed_tokens.weight,  # tied to the output layer
+        text.norm.weight,
+        text.layers[0].input_layernorm.weight,
+        text.layers[0].linear_attn.A_log,
+        model.backbone.model.visual.blocks[0].attn.qkv.bias,
+        model.action_head[0].bias,
+    ):
+        assert decay_of[id(undecayed)] == 0.0
+    for decayed in (
+        text.layers[0].mlp.down_proj.weight,
+        model.action_head[0].weight,
+        model.proprio_projector[0].weight,
+    ):
+        assert decay_of[id(decayed)] == 0.01
 
 
 def test_scheduler_warms_up_linearly_over_three_percent_of_the_steps():

@@ -13,6 +13,6 @@ policy:
   paraphrase_prob: 0.8
   dtype: bfloat16
   gradient_checkpointing: true
-  max_plan_tokens: 120
+  max_plan_tokens: 192
   max_think_tokens: 120
 seed: 42

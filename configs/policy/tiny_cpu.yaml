@@ -6,8 +6,8 @@ policy:
   push_to_hub: false
   proprio_hidden_dim: 64
   action_head_hidden_dim: 64
-  max_plan_tokens: 32
-  max_think_tokens: 32
+  max_plan_tokens: 192
+  max_think_tokens: 120
 num_workers: 0
 wandb:
   enable: false

@@ -8,7 +8,7 @@ import argparse
 def _tiny_backbone(args: argparse.Namespace) -> None:
     from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
-    print(write_tiny_backbone(args.dir, seed=args.seed))
+    print(write_tiny_backbone(args.dir, seed=args.seed, overwrite=args.overwrite))
 
 
 def _demos(args: argparse.Namespace) -> None:
@@ -126,6 +126,7 @@ def _add_commands(subcommands) -> None:
     parser = subcommands.add_parser("tiny-backbone", help="write a tiny random Qwen3.5 usable as --policy.backbone")
     parser.add_argument("dir", help="folder to write the tiny checkpoint (model, tokenizer, processor) into")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--overwrite", action="store_true", help="replace a tiny backbone this command wrote there")
     parser.set_defaults(run=_tiny_backbone)
 
     parser = subcommands.add_parser("demos", help="record scripted-expert LIBERO episodes into a LeRobotDataset")
@@ -237,7 +238,10 @@ def main(argv: list[str] | None = None) -> None:
     subcommands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_commands(subcommands)
     args = parser.parse_args(argv)
-    args.run(args)
+    try:
+        args.run(args)
+    except (FileExistsError, FileNotFoundError, ValueError) as error:  # bad input: say what, no traceback
+        parser.exit(2, f"cotinyvla {args.command}: error: {error}\n")
 
 
 if __name__ == "__main__":

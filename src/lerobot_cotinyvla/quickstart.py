@@ -90,7 +90,7 @@ def quickstart(
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     print("[1/5] tiny Qwen3.5 backbone", flush=True)
-    backbone = write_tiny_backbone(output / "backbone")
+    backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
     if not dataset.exists():
         print(f"[2/5] scripted expert: {tasks} libero_spatial task(s) x {episodes_per_task} episode(s)", flush=True)

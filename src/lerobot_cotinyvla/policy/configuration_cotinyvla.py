@@ -53,10 +53,13 @@ class CoTinyVLAConfig(PreTrainedConfig):
         load_backbone_weights: load `backbone`'s pretrained weights for a fresh policy.
         proprio_hidden_dim: hidden width of the 2-layer proprio MLP (8 -> 1024 -> hidden: ~1M params).
         action_head_hidden_dim: hidden width of the 2-layer action head on the query token.
-        max_plan_tokens / max_think_tokens: greedy-decoding caps at inference (paper: 120); with
-            constrained_think the THINK is decoded under its schema instead (template inserted, Gripper
-            one of three values, Phase step one of the PLAN's) and each free slot is capped at
-            max_think_slot_tokens.
+        max_plan_tokens / max_think_tokens: greedy-decoding caps at inference; with constrained_think
+            the THINK is decoded under its schema instead (template inserted, Gripper one of three
+            values, Phase step one of the PLAN's) and each free slot is capped at
+            max_think_slot_tokens. The paper's 120 cannot hold the rule teacher's 12-step PLANs of
+            libero_10's two-object tasks (106 pre-tokenizer pieces, each at least one token), so the
+            PLAN cap is 192; the longest THINK is 47 tokens and the longest subgoal 16, with the tiny
+            tokenizer, which splits words more finely than Qwen3.5's (tests/test_reasoning_caps.py).
         prepack_cpu_linears: bfloat16 inference on the CPU keeps oneDNN-prepacked weights (a decode
             step's weight products about 1.5x faster, one more copy of the weights in host memory).
         compile_generation / compile_backend / static_cache_tokens: run every generation pass (each
@@ -110,12 +113,12 @@ class CoTinyVLAConfig(PreTrainedConfig):
     # Reasoning.
     use_plan: bool = True
     use_think: bool = True
-    max_plan_tokens: int = 120
+    max_plan_tokens: int = 192
     max_think_tokens: int = 120
 
     # Inference.
     constrained_think: bool = True
-    max_think_slot_tokens: int = 16
+    max_think_slot_tokens: int = 24
     prepack_cpu_linears: bool = True
     compile_generation: bool = False
     compile_backend: str = "inductor"

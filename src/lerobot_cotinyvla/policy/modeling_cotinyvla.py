@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -10,8 +11,9 @@ import torch.nn.functional as F
 from huggingface_hub import snapshot_download
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_STATE
-from torch import Tensor
+from lerobot.utils.constants import ACTION, OBS_STATE, TRAINING_STATE_DIR, TRAINING_STEP
+from torch import Tensor, nn
+from transformers.trainer_pt_utils import get_parameter_names
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.policy.backbone import save_backbone_files
@@ -22,6 +24,16 @@ from lerobot_cotinyvla.policy.training_stream import TrainingStreamBuilder
 from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
 
 BACKBONE_FOLDER = "backbone"
+# transformers' Trainer's no-decay names (biases, norms), plus our reasoning rows and DeltaNet's A_log.
+NO_WEIGHT_DECAY_NAMES = [
+    r"bias",
+    r"layernorm",
+    r"rmsnorm",
+    r"(?:^|\.)norm(?:$|\.)",
+    r"_norm(?:$|\.)",
+    r"reasoning_(?:embeddings|output)",
+    r"a_log",  # names are matched lowercased
+]
 logger = logging.getLogger(__name__)
 
 
@@ -46,18 +58,31 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             check_dataset_fits(config, dataset_meta)
             if dataset_meta.has_language_columns:
                 label_index = CoTLabelIndex.from_dataset(dataset_meta.root)
+            check_paraphrases_exist(config, dataset_meta, label_index)
         self.model = CoTinyVLAModel(config, backbone_dir, master_weights=dataset_meta is not None)
         self.training_streams = TrainingStreamBuilder(self.model.layout, config, label_index)
         self.engine = ClosedLoopEngine(self.model, config)
 
     def get_optim_params(self) -> list[dict]:
-        heads = self.model.head_parameters()
-        head_ids = {id(p) for p in heads}
-        backbone = [p for p in self.model.parameters() if p.requires_grad and id(p) not in head_ids]
-        return [
-            {"params": backbone, "lr": self.config.optimizer_lr_backbone},
-            {"params": [p for p in heads if p.requires_grad], "lr": self.config.optimizer_lr_heads},
-        ]
+        """The paper's two learning rates, each with and without weight decay.
+
+        As transformers' Trainer does, biases and norms get no weight decay; nor do embeddings (the
+        backbone's, tied to its output layer, and the reasoning rows) or Gated DeltaNet's log decay
+        rates `A_log`: decaying them pulls toward zero values that are not weights of a product.
+        """
+        heads = {id(p) for p in self.model.head_parameters()}
+        decayed = set(get_parameter_names(self.model, [nn.LayerNorm, nn.Embedding], NO_WEIGHT_DECAY_NAMES))
+        no_decay = {id(p) for name, p in self.model.named_parameters(remove_duplicate=False) if name not in decayed}
+        groups = []
+        for lr, in_heads in ((self.config.optimizer_lr_backbone, False), (self.config.optimizer_lr_heads, True)):
+            params = [p for p in self.model.parameters() if p.requires_grad and (id(p) in heads) == in_heads]
+            groups.append({"params": [p for p in params if id(p) not in no_decay], "lr": lr})
+            groups.append({"params": [p for p in params if id(p) in no_decay], "lr": lr, "weight_decay": 0.0})
+        return groups
+
+    def update(self) -> None:
+        """Called by lerobot-train after every optimizer step: the step the paraphrase draws depend on."""
+        self.training_streams.step += 1
 
     def reset(self) -> None:
         """Forget the episode: frame windows, cached PLANs and queued actions of every environment."""
@@ -103,9 +128,13 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """(B, chunk_size, action_dim) normalised chunks for the current observation of every env."""
+        """(B, chunk_size, action_dim) normalised chunks for the current observation of every env.
+
+        The observation joins the frame history once: calling again (here or `select_action`) with the
+        same frames, as a caller that asks for several chunks of one observation does, adds nothing.
+        """
         self.eval()
-        self.engine.observe(batch)
+        self.engine.observe(batch, chunk_request=True)
         state = batch[OBS_STATE]
         return torch.stack([self.engine.chunk(i, batch, state) for i in range(state.shape[0])])
 
@@ -154,9 +183,15 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             )
         if config is None:
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **kwargs)
-        return super().from_pretrained(
+        policy = super().from_pretrained(
             pretrained_name_or_path, config=config, strict=strict, backbone_dir=backbone_dir, **kwargs
         )
+        # A lerobot-train checkpoint (checkpoints/NNNNNN/pretrained_model) keeps its step beside it; a
+        # resumed run continues the paraphrase draws from there.
+        step_file = path.parent / TRAINING_STATE_DIR / TRAINING_STEP
+        if step_file.is_file():
+            policy.training_streams.step = int(json.loads(step_file.read_text())["step"])
+        return policy
 
 
 def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:
@@ -175,4 +210,14 @@ def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:
             f"dataset {dataset_meta.repo_id} has no CoT columns (language_persistent) but use_plan="
             f"{config.use_plan} / use_think={config.use_think}: annotate it with `cotinyvla annotate` or pass "
             "--policy.use_plan=false --policy.use_think=false"
+        )
+
+
+def check_paraphrases_exist(config: CoTinyVLAConfig, dataset_meta, label_index: CoTLabelIndex | None) -> None:
+    """A swap probability with nothing to swap in would silently train without augmentation."""
+    if config.paraphrase_prob > 0 and (label_index is None or not label_index.has_paraphrases()):
+        raise ValueError(
+            f"paraphrase_prob={config.paraphrase_prob} but dataset {dataset_meta.repo_id} has no paraphrase "
+            "('task_aug') rows to swap in: write them with `cotinyvla annotate` (20 per instruction) or pass "
+            "--policy.paraphrase_prob=0"
         )

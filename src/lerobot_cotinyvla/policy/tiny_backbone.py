@@ -165,9 +165,23 @@ def tiny_processor(tokenizer: Qwen3_5Tokenizer) -> Qwen3VLProcessor:
     )
 
 
-def write_tiny_backbone(folder: str | Path, seed: int = 0) -> Path:
-    """Write a complete tiny Qwen3.5 checkpoint (weights, config, tokenizer, processor) into ``folder``."""
+WRITTEN_BY_US = ".cotinyvla-tiny-backbone"  # marks a folder this command wrote, so it may replace it
+
+
+def write_tiny_backbone(folder: str | Path, seed: int = 0, overwrite: bool = False) -> Path:
+    """Write a complete tiny Qwen3.5 checkpoint (weights, config, tokenizer, processor) into ``folder``.
+
+    ``folder`` must be new or empty. A folder an earlier call wrote is replaced only with ``overwrite``;
+    any other non-empty folder is refused, so a user's files are never deleted.
+    """
     folder = Path(folder)
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        if not (folder / WRITTEN_BY_US).is_file():
+            raise FileExistsError(
+                f"{folder} exists and was not written by `cotinyvla tiny-backbone`; choose a new folder"
+            )
+        if not overwrite:
+            raise FileExistsError(f"{folder} holds a tiny backbone written earlier; pass --overwrite to replace it")
     tokenizer = train_tokenizer()
     processor = tiny_processor(tokenizer)
     config = Qwen3_5Config(
@@ -187,6 +201,7 @@ def write_tiny_backbone(folder: str | Path, seed: int = 0) -> Path:
     try:
         model.save_pretrained(staging)
         processor.save_pretrained(staging)
+        (staging / WRITTEN_BY_US).write_text(f"seed {seed}\n")
         if folder.exists():
             shutil.rmtree(folder)
         staging.rename(folder)

@@ -1,16 +1,22 @@
 """Training streams: the full token stream of each sample, with its reasoning targets.
 
 For each sample: the instruction (swapped for one of its paraphrases with probability
-`paraphrase_prob`, from a seeded generator), its PLAN, the frame window, the proprio token, the THINK
+`paraphrase_prob`), its PLAN, the frame window, the proprio token, the THINK
 active at the sample's timestamp, and the action query. PLAN, THINK and paraphrases come from the
 sample's `language_persistent` rows when the batch carries them, otherwise from the dataset's CoT index
 by (episode_index, timestamp): LeRobot 0.6.1's training collate drops the language columns, and the
 policy is the one component that `lerobot-train` hands the dataset on every path.
+
+The paraphrase draw of a sample is a pure function of (paraphrase_seed, the sample's dataset index,
+the training step, the data-parallel rank): a resumed run draws what the uninterrupted run would
+have, and ranks do not repeat each other's draws.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+import torch.distributed as dist
 from lerobot.datasets.language import LANGUAGE_PERSISTENT
 from torch.nn.utils.rnn import pad_sequence
 
@@ -27,7 +33,7 @@ class TrainingStreamBuilder:
         self.layout = layout
         self.config = config
         self.label_index = label_index
-        self.generator = torch.Generator().manual_seed(config.paraphrase_seed)
+        self.step = 0  # optimizer steps taken (CoTinyVLAPolicy.update), restored on resume
         # The frame segment (markers and image placeholders) is the same for every sample.
         self.frame_segment = layout.frame_segment(config.frames_per_view, config.view_names)
 
@@ -44,17 +50,19 @@ class TrainingStreamBuilder:
             )
         return CoTLabels(None, None, [])
 
-    def instruction(self, task: str, paraphrases: list[str]) -> str:
+    def instruction(self, task: str, paraphrases: list[str], sample_index: int, rank: int) -> str:
         if not paraphrases or self.config.paraphrase_prob == 0.0:
             return task
-        if torch.rand((), generator=self.generator).item() >= self.config.paraphrase_prob:
+        draw = np.random.default_rng([self.config.paraphrase_seed, sample_index, self.step, rank])
+        if draw.random() >= self.config.paraphrase_prob:
             return task
-        return paraphrases[int(torch.randint(len(paraphrases), (), generator=self.generator))]
+        return paraphrases[int(draw.integers(len(paraphrases)))]
 
-    def sample_segment(self, task: str, labels: CoTLabels) -> tuple[TokenSegment, TokenSegment]:
+    def sample_segment(self, task: str, labels: CoTLabels, sample_index: int) -> tuple[TokenSegment, TokenSegment]:
         """Episode segment and chunk segment of one sample, reasoning targets marked."""
         layout, config = self.layout, self.config
-        episode = layout.episode_prefix(self.instruction(task, labels.paraphrases))
+        rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
+        episode = layout.episode_prefix(self.instruction(task, labels.paraphrases, sample_index, rank))
         num_steps = None
         if config.use_plan:
             if labels.plan is None:
@@ -74,8 +82,10 @@ class TrainingStreamBuilder:
         device = batch[PIXEL_VALUES].device
         frames = self.frame_segment
         streams, targets = [], []
-        for i, task in enumerate(batch["task"]):
-            episode, chunk = self.sample_segment(task, self.labels(batch, i))
+        # LeRobot's datasets give every sample its global frame `index`; a bare batch counts from 0.
+        indices = batch["index"].tolist() if "index" in batch else range(len(batch["task"]))
+        for i, (task, sample_index) in enumerate(zip(batch["task"], indices, strict=True)):
+            episode, chunk = self.sample_segment(task, self.labels(batch, i), int(sample_index))
             stream = episode + frames + chunk
             streams.append(torch.tensor(stream.ids, device=device))
             targets.append(torch.tensor(stream.targets, device=device))

@@ -97,6 +97,7 @@ class ClosedLoopEngine:
         self.graphs = GenerationGraphs(model, config) if config.compile_generation else None
         self.episodes: list[EpisodeState] = []
         self.finished: list[list[ChunkRecord]] = []  # chunk records of the episodes ended by reset()
+        self.chunk_request_frames: torch.Tensor | None = None  # frames of a predict_action_chunk call
         self._black_patches: torch.Tensor | None = None
 
     @property
@@ -107,12 +108,20 @@ class ClosedLoopEngine:
         """End the current episodes; their chunk records stay in ``finished`` (lerobot-eval resets first)."""
         self.finished.extend(episode.chunks for episode in self.episodes if episode.chunks)
         self.episodes = []
+        self.chunk_request_frames = None
 
     # Observations ----------------------------------------------------------------------------------
 
-    def observe(self, batch: dict[str, torch.Tensor]) -> None:
-        """Add this step's frames of every environment to its window and feed the next chunk's stream."""
+    def observe(self, batch: dict[str, torch.Tensor], chunk_request: bool = False) -> None:
+        """Add this step's frames of every environment to its window and feed the next chunk's stream.
+
+        The frames of a ``chunk_request`` (`predict_action_chunk`) join once: the call right after it,
+        of either kind, does not add the same frames again.
+        """
         patches, grid = batch[PIXEL_VALUES], batch[IMAGE_GRID_THW]  # (B, V, P, D), (B, V, 3) for T=1
+        requested, self.chunk_request_frames = self.chunk_request_frames, patches if chunk_request else None
+        if requested is not None and requested.shape == patches.shape and torch.equal(requested, patches):
+            return
         if not self.episodes:
             self.episodes = [EpisodeState(frames=deque(maxlen=self.window_steps)) for _ in range(patches.shape[0])]
         if len(self.episodes) != patches.shape[0]:
