@@ -7,7 +7,7 @@ from transformers.integrations.sdpa_attention import sdpa_attention_forward
 from transformers.models.qwen3_5.modeling_qwen3_5 import torch_recurrent_gated_delta_rule
 
 from lerobot_cotinyvla.data.paraphrase import is_executable
-from lerobot_cotinyvla.policy.inference.engine import Stream
+from lerobot_cotinyvla.policy.inference.episode_state import Stream
 from lerobot_cotinyvla.policy.kernels import hybrid_cache
 from lerobot_cotinyvla.policy.kernels.short_query_attention import short_query_attention
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from lerobot_cotinyvla.policy.inference.engine import Stream
+from lerobot_cotinyvla.policy.inference.episode_state import Stream
 from lerobot_cotinyvla.policy.kernels.prepacked_linear import (
     PrepackedLinear,
     enable_prepacked_linears,

@@ -119,6 +119,7 @@ def _quickstart(args: argparse.Namespace) -> None:
         max_steps=args.max_steps,
         train_steps=args.steps,
         batch_size=args.batch_size,
+        eval_max_steps=args.eval_max_steps,
     )
 
 
@@ -202,6 +203,7 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
     parser.add_argument("--steps", type=int, default=200, help="training steps")
     parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--eval-max-steps", type=int, default=300, help="step cap of each closed-loop episode")
     parser.set_defaults(run=_quickstart)
 
 

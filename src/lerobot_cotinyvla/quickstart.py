@@ -1,7 +1,13 @@
 """`cotinyvla quickstart`: the whole main job offline on a CPU, on the embedded defaults.
 
 tiny backbone -> LIBERO episodes recorded in the simulator -> rule-teacher PLAN/THINK and paraphrase
-columns -> `lerobot-train --policy.type=cotinyvla` -> loss curve (PNG) and checkpoint path.
+columns -> `lerobot-train --policy.type=cotinyvla` -> loss curve (PNG) -> the checkpoint in closed
+loop on its training tasks and init states (LeRobot's evaluation loop), success per task and
+PLAN/THINK samples in `closed_loop.md`.
+
+The closed-loop step is an overfitting check, not a measure of generalisation: it shows that
+observations, image orientation, normalisation, chunk order and un-normalisation agree between
+training and evaluation.
 """
 
 from __future__ import annotations
@@ -14,8 +20,11 @@ from pathlib import Path
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.demos import record_demos, success_table
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
+from lerobot_cotinyvla.envs.libero import suite_instructions
+from lerobot_cotinyvla.eval.closed_loop import evaluate_checkpoint, write_closed_loop_report
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
+RECORDED_IMAGE_SIZE = 128  # the demos' camera size; evaluation renders at the same size
 _LOSS_LINE = re.compile(r"step:(?P<step>\d+\S*) .*?loss:(?P<loss>[0-9.]+)")
 
 
@@ -85,32 +94,40 @@ def save_loss_curve(losses: list[tuple[int, float]], path: Path) -> None:
 
 
 def quickstart(
-    output: str | Path, *, tasks: int, episodes_per_task: int, max_steps: int, train_steps: int, batch_size: int
+    output: str | Path,
+    *,
+    tasks: int,
+    episodes_per_task: int,
+    max_steps: int,
+    train_steps: int,
+    batch_size: int,
+    eval_max_steps: int,
 ) -> Path:
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
-    print("[1/5] tiny Qwen3.5 backbone", flush=True)
+    print("[1/6] tiny Qwen3.5 backbone", flush=True)
     backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
     if not dataset.exists():
-        print(f"[2/5] scripted expert: {tasks} libero_spatial task(s) x {episodes_per_task} episode(s)", flush=True)
+        print(f"[2/6] scripted expert: {tasks} libero_spatial task(s) x {episodes_per_task} episode(s)", flush=True)
         results = record_demos(
             dataset,
             [("libero_spatial", task_id) for task_id in range(tasks)],
             episodes_per_task=episodes_per_task,
             max_steps=max_steps,
+            image_size=RECORDED_IMAGE_SIZE,
         )
         print(success_table(results))
     else:
-        print(f"[2/5] reusing the recording in {dataset}", flush=True)
-    print("[3/5] rule-teacher PLAN/THINK columns and 20 paraphrases per instruction", flush=True)
+        print(f"[2/6] reusing the recording in {dataset}", flush=True)
+    print("[3/6] rule-teacher PLAN/THINK columns and 20 paraphrases per instruction", flush=True)
     annotate(
         dataset,
         rule_labeller(),
         paraphrases=lambda task: paraphrases_for(task, seed=42),
         known_instructions=set(libero_instructions()),
     )
-    print(f"[4/5] lerobot-train --policy.type=cotinyvla for {train_steps} steps", flush=True)
+    print(f"[4/6] lerobot-train --policy.type=cotinyvla for {train_steps} steps", flush=True)
     train_dir = output / "train"
     if train_dir.exists():
         raise FileExistsError(f"{train_dir} exists from an earlier run; remove it or choose another output folder")
@@ -118,5 +135,19 @@ def quickstart(
     curve = output / "loss_curve.png"
     save_loss_curve(losses, curve)
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
-    print(f"[5/5] loss curve: {curve}\n      checkpoint: {checkpoint.resolve()}", flush=True)
+    print(f"[5/6] loss curve: {curve}\n      checkpoint: {checkpoint.resolve()}", flush=True)
+    print(f"[6/6] closed loop on the training tasks and init states ({eval_max_steps}-step cap)", flush=True)
+    task_ids = list(range(tasks))
+    result = evaluate_checkpoint(
+        checkpoint,
+        suite="libero_spatial",
+        task_ids=task_ids,
+        episodes_per_task=episodes_per_task,
+        episode_length=eval_max_steps,
+        image_size=RECORDED_IMAGE_SIZE,
+    )
+    instructions = dict(enumerate(suite_instructions("libero_spatial")))
+    report = write_closed_loop_report(result, "libero_spatial", instructions, output / "eval")
+    print(report.read_text().split("\n\nPLAN")[0])
+    print(f"      closed-loop success {result.success_rate:.0%}; report: {report}", flush=True)
     return checkpoint

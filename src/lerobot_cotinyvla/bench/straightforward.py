@@ -13,7 +13,7 @@ from collections import deque
 
 import torch
 
-from lerobot_cotinyvla.policy.inference.engine import frame_at
+from lerobot_cotinyvla.policy.inference.episode_state import frame_at
 from lerobot_cotinyvla.policy.inference.interventions import stack_frames
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES

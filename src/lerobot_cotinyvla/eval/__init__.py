@@ -1,0 +1,1 @@
+"""Evaluation in LeRobot's own rollout loop, with the PLAN/THINK each episode produced."""

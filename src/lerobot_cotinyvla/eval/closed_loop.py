@@ -1,0 +1,96 @@
+"""Closed-loop evaluation of a checkpoint in LeRobot's LIBERO env, keeping each episode's reasoning.
+
+This is `lerobot-eval`'s own pipeline (`make_env`, `make_policy`, the policy and env processors,
+`eval_policy_all`) called in process, so that the PLAN and THINKs the policy wrote survive the run:
+`lerobot-eval` keeps only successes and rewards. Episode k of a task starts from init state k, with
+`batch_size` 1 as here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.envs.configs import LiberoEnv
+from lerobot.envs.factory import make_env, make_env_pre_post_processors
+from lerobot.policies.factory import make_policy, make_pre_post_processors
+from lerobot.scripts.lerobot_eval import eval_policy_all
+
+from lerobot_cotinyvla.envs.libero import prepare_libero
+
+
+@dataclass
+class ClosedLoopResult:
+    successes: dict[int, list[bool]]  # task id -> one entry per episode, init state k for episode k
+    reasoning: list[list[tuple[str | None, str | None]]]  # per episode: (PLAN, THINK) of each chunk
+    info: dict  # eval_policy_all's result, as lerobot-eval writes it to eval_info.json
+
+    @property
+    def success_rate(self) -> float:
+        outcomes = [s for episodes in self.successes.values() for s in episodes]
+        return sum(outcomes) / len(outcomes)
+
+
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    *,
+    suite: str,
+    task_ids: list[int],
+    episodes_per_task: int,
+    episode_length: int,
+    image_size: int,
+    seed: int = 0,
+) -> ClosedLoopResult:
+    prepare_libero()
+    env_config = LiberoEnv(
+        task=suite,
+        task_ids=task_ids,
+        episode_length=episode_length,
+        observation_height=image_size,
+        observation_width=image_size,
+    )
+    policy_config = PreTrainedConfig.from_pretrained(checkpoint)
+    policy_config.pretrained_path = Path(checkpoint)
+    policy_config.device = "cpu" if not torch.cuda.is_available() else policy_config.device
+    envs = make_env(env_config, n_envs=1)
+    policy = make_policy(policy_config, env_cfg=env_config).eval()
+    preprocessor, postprocessor = make_pre_post_processors(policy_config, pretrained_path=str(checkpoint))
+    env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_config, policy_config)
+    with torch.no_grad():
+        info = eval_policy_all(
+            envs,
+            policy,
+            env_preprocessor,
+            env_postprocessor,
+            preprocessor,
+            postprocessor,
+            n_episodes=episodes_per_task,
+            start_seed=seed,
+        )
+    policy.reset()  # closes the last episode's records
+    successes = {int(task["task_id"]): [bool(s) for s in task["metrics"]["successes"]] for task in info["per_task"]}
+    reasoning = [[(chunk.plan, chunk.think) for chunk in episode] for episode in policy.engine.finished]
+    return ClosedLoopResult(successes, reasoning, info)
+
+
+def write_closed_loop_report(result: ClosedLoopResult, suite: str, instructions: dict[int, str], out: Path) -> Path:
+    """`eval_info.json` (as lerobot-eval writes it) and a markdown page: success per task, reasoning samples."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval_info.json").write_text(json.dumps(result.info, indent=2, default=str) + "\n")
+    lines = ["| suite | task | instruction | success |", "|---|---|---|---|"]
+    for task_id, outcomes in result.successes.items():
+        lines.append(f"| {suite} | {task_id} | {instructions[task_id]} | {sum(outcomes)}/{len(outcomes)} |")
+    total = sum(len(o) for o in result.successes.values())
+    lines.append(f"| all | | | {round(result.success_rate * total)}/{total} ({result.success_rate:.0%}) |")
+    lines += ["", "PLAN and the first THINKs of each episode:", ""]
+    for index, chunks in enumerate(result.reasoning):
+        plan = chunks[0][0] if chunks else None
+        lines.append(f"Episode {index + 1} PLAN:\n\n```\n{plan}\n```\n")
+        for chunk_index, (_, think) in enumerate(chunks[:3]):
+            lines.append(f"THINK of chunk {chunk_index + 1}:\n\n```\n{think}\n```\n")
+    report = out / "closed_loop.md"
+    report.write_text("\n".join(lines) + "\n")
+    return report
