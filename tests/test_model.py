@@ -159,6 +159,23 @@ def test_an_observation_asked_for_twice_joins_the_frame_history_once(make_config
     assert policy.engine.episodes[0].step == 2
 
 
+def test_the_stream_is_not_a_chat_turn_but_a_0_1_checkpoint_keeps_its_open_user_turn(make_config, stats, tmp_path):
+    import json
+    import shutil
+    from pathlib import Path
+
+    policy, pre, _ = build(make_config, stats, paraphrase_prob=0.0)
+    inputs, _ = policy.training_streams.build(training_batch(pre, raw_training_batch(batch_size=1)))
+    assert policy.model.layout.tokenizer.decode(inputs.input_ids[0]).startswith("Instruction: pick up the bowl\n")
+    policy.save_pretrained(tmp_path / "new")
+    assert not CoTinyVLAPolicy.from_pretrained(tmp_path / "new").model.layout.opens_user_turn
+
+    old = shutil.copytree(Path(__file__).parent / "data" / "checkpoint_v0_1_flat_layout", tmp_path / "old")
+    assert "prompt_opens_user_turn" not in json.loads((old / "config.json").read_text())
+    layout = CoTinyVLAPolicy.from_pretrained(old).model.layout
+    assert layout.tokenizer.decode(layout.episode_prefix("pick up the bowl").ids).startswith("<|im_start|>user\n")
+
+
 def test_select_action_returns_one_action_in_the_dataset_range(make_config, stats):
     policy, pre, post = build(make_config, stats)
     action = post(policy.select_action(pre(env_observation())))

@@ -71,6 +71,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
             (`interventions.INTERVENTIONS`: empty_plan, given_plan, no_reasoning, repeat_last_frame,
             reverse_history, occlude_third, occlude_wrist, paraphrase, politeness).
         action_loss_weight / reasoning_loss_weight: alpha and beta of the paper's loss.
+        prompt_opens_user_turn: open the stream with Qwen's `<|im_start|>user` turn marker and never
+            close it, as version 0.1 did. The stream is not a chat, so it now has no marker; a
+            checkpoint saved by 0.1 (its config.json lacks this field) loads with it set to true.
     """
 
     # Action chunking: 8 actions per forward pass, executed open loop.
@@ -111,6 +114,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     action_head_hidden_dim: int = 1024
 
     # Reasoning.
+    prompt_opens_user_turn: bool = False  # the 0.1 stream (see Other fields); set for 0.1 checkpoints on load
     use_plan: bool = True
     use_think: bool = True
     max_plan_tokens: int = 192

@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 from huggingface_hub import snapshot_download
+from huggingface_hub.constants import CONFIG_NAME
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE, TRAINING_STATE_DIR, TRAINING_STEP
@@ -172,7 +173,7 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             backbone_dir = (
                 Path(
                     snapshot_download(
-                        str(pretrained_name_or_path), allow_patterns=[f"{BACKBONE_FOLDER}/*"], **hub_kwargs
+                        str(pretrained_name_or_path), allow_patterns=[f"{BACKBONE_FOLDER}/*", CONFIG_NAME], **hub_kwargs
                     )
                 )
                 / BACKBONE_FOLDER
@@ -183,6 +184,9 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             )
         if config is None:
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **kwargs)
+        saved_fields = json.loads((backbone_dir.parent / CONFIG_NAME).read_text())
+        if "prompt_opens_user_turn" not in saved_fields:  # saved by 0.1: trained on its stream
+            config.prompt_opens_user_turn = True
         policy = super().from_pretrained(
             pretrained_name_or_path, config=config, strict=strict, backbone_dir=backbone_dir, **kwargs
         )

@@ -2,14 +2,16 @@
 
 One control step reads::
 
-    episode segment   <|im_start|>user\\n Instruction: {instruction}\\n <|plan_start|>{PLAN}<|plan_end|>\\n
+    episode segment   Instruction: {instruction}\\n <|plan_start|>{PLAN}<|plan_end|>\\n
     frame segment     [Third frame 1]<|vision_start|><|image_pad|>*n<|vision_end|>[Wrist frame 1]... (step 1)
                       ...                                                                 (step F)
     chunk segment     <|proprio|>\\n <|think_start|>{THINK}<|think_end|> <|action_query|>
 
 The episode segment is constant over an episode, so its cache is computed once; frames are interleaved
 by time so that each new frame pair can be appended as it arrives; the newest frame pair and the chunk
-segment are left when a chunk is due. Each piece is tokenised on its own, so the ids are the same
+segment are left when a chunk is due. The stream is not a chat: it uses no chat-template marker
+(checkpoints of version 0.1 opened it with Qwen's `<|im_start|>user\\n` and never closed that turn;
+`opens_user_turn` keeps that stream for them). Each piece is tokenised on its own, so the ids are the same
 whether the stream is built at once (training) or piece by piece (inference). Reasoning targets are
 the span contents and their closing delimiters; the opening delimiters are given, never predicted.
 """
@@ -38,8 +40,9 @@ class TokenSegment:
 
 
 class PromptLayout:
-    def __init__(self, tokenizer: PreTrainedTokenizerBase, image_tokens_per_frame: int):
+    def __init__(self, tokenizer: PreTrainedTokenizerBase, image_tokens_per_frame: int, opens_user_turn: bool = False):
         self.tokenizer = tokenizer
+        self.opens_user_turn = opens_user_turn
         self.image_tokens_per_frame = image_tokens_per_frame
         ids = tokenizer.convert_tokens_to_ids
         self.plan_start_id, self.plan_end_id = ids(PLAN_START), ids(PLAN_END)
@@ -71,7 +74,8 @@ class PromptLayout:
         """Episode segment up to the PLAN: what the PLAN is generated from."""
         if not instruction.strip():
             raise ValueError("task: the instruction is empty; CoTinyVLA needs a natural-language instruction")
-        return self.text("<|im_start|>user\n") + self.text(f"Instruction: {instruction.strip()}") + self.newline
+        segment = self.text(f"Instruction: {instruction.strip()}") + self.newline
+        return self.text("<|im_start|>user\n") + segment if self.opens_user_turn else segment
 
     def plan_span(self, plan: str | None, *, target: bool) -> TokenSegment:
         """`<|plan_start|>PLAN<|plan_end|>\\n`; ``plan=None`` gives only the opening delimiter."""

@@ -68,7 +68,8 @@ class CoTinyVLAModel(nn.Module):
         hidden = text_config.hidden_size
         tokenizer = self.processor.tokenizer
         image = self.processor.image_processor
-        self.layout = PromptLayout(tokenizer, (config.image_size // (image.patch_size * image.merge_size)) ** 2)
+        image_tokens = (config.image_size // (image.patch_size * image.merge_size)) ** 2
+        self.layout = PromptLayout(tokenizer, image_tokens, opens_user_turn=config.prompt_opens_user_turn)
 
         reasoning_ids = torch.tensor(tokenizer.convert_tokens_to_ids(list(REASONING_SPECIAL_TOKENS)))
         self.register_buffer("reasoning_token_ids", reasoning_ids, persistent=False)
