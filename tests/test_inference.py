@@ -110,7 +110,8 @@ def test_the_single_chunk_delta_rule_equals_the_token_by_token_rule(length):
 
 
 def test_evaluation_chunk_equals_the_training_forward_on_the_same_stream(make_config, stats):
-    policy, pre = build(make_config, stats, use_plan=False, use_think=False)
+    # no paraphrase swap: the training stream must hold the very instruction the evaluation saw
+    policy, pre = build(make_config, stats, use_plan=False, use_think=False, paraphrase_prob=0.0)
     observation = env_observation()
     evaluated = policy.predict_action_chunk(pre(observation))[0]
 
