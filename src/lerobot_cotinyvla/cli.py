@@ -203,7 +203,9 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
     parser.add_argument("--steps", type=int, default=200, help="training steps")
     parser.add_argument("--batch-size", type=int, default=2)
-    parser.add_argument("--eval-max-steps", type=int, default=300, help="step cap of each closed-loop episode")
+    parser.add_argument(
+        "--eval-max-steps", type=int, default=250, help="step cap of each closed-loop episode (the recording's cap)"
+    )
     parser.set_defaults(run=_quickstart)
 
 

@@ -46,6 +46,10 @@ def train_command(backbone: Path, dataset: Path, output: Path, steps: int, batch
         # 64x64 frames (4 vision tokens each, the paper uses 224x224: 49) keep 8+8 frames affordable on 2 cores.
         "--policy.image_size=64",
         "--policy.action_head_hidden_dim=64",
+        # A random tiny backbone learns from scratch: the paper's 2e-5 / 1e-4 are rates for fine-tuning a
+        # pretrained one, and barely move it (docs/training.md has the measured runs).
+        "--policy.optimizer_lr_backbone=3e-4",
+        "--policy.optimizer_lr_heads=1e-3",
         "--dataset.repo_id=local/cotinyvla_libero_demos",
         f"--dataset.root={dataset}",
         f"--steps={steps}",
