@@ -20,7 +20,6 @@ from pathlib import Path
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.demos import record_demos, success_table
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
-from lerobot_cotinyvla.envs.libero import suite_instructions
 from lerobot_cotinyvla.eval.closed_loop import evaluate_checkpoint, write_closed_loop_report
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
@@ -150,8 +149,7 @@ def quickstart(
         episode_length=eval_max_steps,
         image_size=RECORDED_IMAGE_SIZE,
     )
-    instructions = dict(enumerate(suite_instructions("libero_spatial")))
-    report = write_closed_loop_report(result, "libero_spatial", instructions, output / "eval")
-    print(report.read_text().split("\n\nPLAN")[0])
+    report = write_closed_loop_report(result, output / "eval")
+    print(success_table(result.episodes))
     print(f"      closed-loop success {result.success_rate:.0%}; report: {report}", flush=True)
     return checkpoint

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,8 +52,9 @@ def expert_task_ids(suite_name: str) -> list[int]:
     return ids
 
 
-def success_table(results: list[EpisodeResult]) -> str:
-    """Markdown table of the expert's success per task."""
+def success_table(results: Sequence[EpisodeResult]) -> str:
+    """Markdown table of success per task, of the expert's episodes or of anything with the same four
+    fields (suite, task_id, instruction, success), such as a policy's closed-loop episodes."""
     by_task: dict[tuple[str, int], list[EpisodeResult]] = {}
     for result in results:
         by_task.setdefault((result.suite, result.task_id), []).append(result)

@@ -19,19 +19,27 @@ from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
-from lerobot_cotinyvla.envs.libero import prepare_libero
+from lerobot_cotinyvla.data.demos import success_table
+from lerobot_cotinyvla.envs.libero import prepare_libero, suite_instructions
+
+
+@dataclass
+class ClosedLoopEpisode:
+    suite: str
+    task_id: int
+    instruction: str
+    success: bool
+    reasoning: list[tuple[str | None, str | None]]  # (PLAN, THINK) of each chunk
 
 
 @dataclass
 class ClosedLoopResult:
-    successes: dict[int, list[bool]]  # task id -> one entry per episode, init state k for episode k
-    reasoning: list[list[tuple[str | None, str | None]]]  # per episode: (PLAN, THINK) of each chunk
+    episodes: list[ClosedLoopEpisode]  # per task in order; episode k of a task starts from init state k
     info: dict  # eval_policy_all's result, as lerobot-eval writes it to eval_info.json
 
     @property
     def success_rate(self) -> float:
-        outcomes = [s for episodes in self.successes.values() for s in episodes]
-        return sum(outcomes) / len(outcomes)
+        return sum(e.success for e in self.episodes) / len(self.episodes)
 
 
 def evaluate_checkpoint(
@@ -71,26 +79,25 @@ def evaluate_checkpoint(
             start_seed=seed,
         )
     policy.reset()  # closes the last episode's records
-    successes = {int(task["task_id"]): [bool(s) for s in task["metrics"]["successes"]] for task in info["per_task"]}
-    reasoning = [[(chunk.plan, chunk.think) for chunk in episode] for episode in policy.engine.finished]
-    return ClosedLoopResult(successes, reasoning, info)
+    instructions = suite_instructions(suite)
+    outcomes = [(int(t["task_id"]), bool(s)) for t in info["per_task"] for s in t["metrics"]["successes"]]
+    episodes = [
+        ClosedLoopEpisode(suite, task_id, instructions[task_id], success, [(c.plan, c.think) for c in chunks])
+        for (task_id, success), chunks in zip(outcomes, policy.engine.finished, strict=True)
+    ]
+    return ClosedLoopResult(episodes, info)
 
 
-def write_closed_loop_report(result: ClosedLoopResult, suite: str, instructions: dict[int, str], out: Path) -> Path:
+def write_closed_loop_report(result: ClosedLoopResult, out: Path) -> Path:
     """`eval_info.json` (as lerobot-eval writes it) and a markdown page: success per task, reasoning samples."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_info.json").write_text(json.dumps(result.info, indent=2, default=str) + "\n")
-    lines = ["| suite | task | instruction | success |", "|---|---|---|---|"]
-    for task_id, outcomes in result.successes.items():
-        lines.append(f"| {suite} | {task_id} | {instructions[task_id]} | {sum(outcomes)}/{len(outcomes)} |")
-    total = sum(len(o) for o in result.successes.values())
-    lines.append(f"| all | | | {round(result.success_rate * total)}/{total} ({result.success_rate:.0%}) |")
-    lines += ["", "PLAN and the first THINKs of each episode:", ""]
-    for index, chunks in enumerate(result.reasoning):
-        plan = chunks[0][0] if chunks else None
-        lines.append(f"Episode {index + 1} PLAN:\n\n```\n{plan}\n```\n")
-        for chunk_index, (_, think) in enumerate(chunks[:3]):
-            lines.append(f"THINK of chunk {chunk_index + 1}:\n\n```\n{think}\n```\n")
+    lines = [success_table(result.episodes), "", "PLAN and the first THINKs of each episode:", ""]
+    for index, episode in enumerate(result.episodes, start=1):
+        plan = episode.reasoning[0][0] if episode.reasoning else None
+        lines.append(f"Episode {index} PLAN:\n\n```\n{plan}\n```\n")
+        for chunk_index, (_, think) in enumerate(episode.reasoning[:3], start=1):
+            lines.append(f"THINK of chunk {chunk_index}:\n\n```\n{think}\n```\n")
     report = out / "closed_loop.md"
     report.write_text("\n".join(lines) + "\n")
     return report

@@ -58,10 +58,11 @@ class TrainingStreamBuilder:
             return task
         return paraphrases[int(draw.integers(len(paraphrases)))]
 
-    def sample_segment(self, task: str, labels: CoTLabels, sample_index: int) -> tuple[TokenSegment, TokenSegment]:
+    def sample_segment(
+        self, task: str, labels: CoTLabels, sample_index: int, rank: int
+    ) -> tuple[TokenSegment, TokenSegment]:
         """Episode segment and chunk segment of one sample, reasoning targets marked."""
         layout, config = self.layout, self.config
-        rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
         episode = layout.episode_prefix(self.instruction(task, labels.paraphrases, sample_index, rank))
         num_steps = None
         if config.use_plan:
@@ -84,8 +85,9 @@ class TrainingStreamBuilder:
         streams, targets = [], []
         # LeRobot's datasets give every sample its global frame `index`; a bare batch counts from 0.
         indices = batch["index"].tolist() if "index" in batch else range(len(batch["task"]))
+        rank = dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
         for i, (task, sample_index) in enumerate(zip(batch["task"], indices, strict=True)):
-            episode, chunk = self.sample_segment(task, self.labels(batch, i), int(sample_index))
+            episode, chunk = self.sample_segment(task, self.labels(batch, i), int(sample_index), rank)
             stream = episode + frames + chunk
             streams.append(torch.tensor(stream.ids, device=device))
             targets.append(torch.tensor(stream.targets, device=device))
