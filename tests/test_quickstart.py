@@ -35,6 +35,8 @@ def test_quickstart_runs_end_to_end(tmp_path):
         "2",
         "--eval-max-steps",
         "40",
+        "--held-out-episodes",
+        "1",
     ]
     result = subprocess.run(
         command, capture_output=True, text=True, timeout=900, env=dict(os.environ, HF_HUB_OFFLINE="1")
@@ -49,10 +51,13 @@ def test_quickstart_runs_end_to_end(tmp_path):
     labels = CoTLabelIndex.from_dataset(output / "dataset").labels(0, 0.0)
     assert labels.plan.startswith("1. reach the black bowl") and labels.think.startswith("Phase: step 1:")
     assert len(labels.paraphrases) == 20
-    # The checkpoint ran in closed loop on its training task and init state, and reported its success.
+    # The checkpoint ran in closed loop on its training task and init state and on one held-out init
+    # state, and reported the success of each apart.
     report = (output / "eval" / "closed_loop.md").read_text()
-    assert re.search(r"\| libero_spatial \| 0 \| pick up the black bowl .* \| [01]/1 \|", report)
-    assert re.search(r"closed-loop success \d+%", result.stdout)
+    training, held_out = report.split("Episodes from held-out init states:")
+    for part in (training, held_out):
+        assert re.search(r"\| libero_spatial \| 0 \| pick up the black bowl .* \| [01]/1 \|", part)
+    assert re.search(r"closed-loop success \d+% on training init states; \d+% on held-out init states", result.stdout)
     info = json.loads((output / "eval" / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 1
+    assert info["overall"]["n_episodes"] == 2
     assert "Episode 1 PLAN:" in report and "THINK of chunk 1:" in report

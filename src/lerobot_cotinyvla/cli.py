@@ -27,6 +27,8 @@ def _demos(args: argparse.Namespace) -> None:
         image_size=args.image_size,
         seed=args.seed,
         keep_failures=args.keep_failures,
+        noisy_repeats=args.noisy_repeats,
+        action_noise=args.action_noise,
     )
     table = success_table(results)
     print(table)
@@ -120,7 +122,21 @@ def _quickstart(args: argparse.Namespace) -> None:
         train_steps=args.steps,
         batch_size=args.batch_size,
         eval_max_steps=args.eval_max_steps,
+        suite=args.suite,
+        noisy_repeats=args.noisy_repeats,
+        held_out_episodes=args.held_out_episodes,
+        model_image_size=args.model_image_size,
     )
+
+
+def _report(args: argparse.Namespace) -> None:
+    from lerobot_cotinyvla.eval.report import build_report, write_report
+
+    report = build_report(args.runs, paired=args.paired, baselines=args.baselines)
+    paths = write_report(report, args.out)
+    print(paths[0].read_text())  # report.md
+    for path in paths:
+        print(path)
 
 
 def _add_commands(subcommands) -> None:
@@ -141,6 +157,13 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--image-size", type=int, default=256, help="camera resolution (public datasets: 256)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep-failures", action="store_true", help="also keep episodes the expert failed")
+    parser.add_argument(
+        "--noisy-repeats",
+        type=int,
+        default=0,
+        help="per init state, this many more episodes whose executed actions carry noise (DART); labels stay clean",
+    )
+    parser.add_argument("--action-noise", type=float, default=0.2, help="std of that noise, in action units")
     parser.add_argument("--report", help="write the per-task success table (markdown) here")
     parser.set_defaults(run=_demos)
 
@@ -198,7 +221,8 @@ def _add_commands(subcommands) -> None:
 
     parser = subcommands.add_parser("quickstart", help="the main job offline on CPU: backbone, demos, labels, train")
     parser.add_argument("--output", default="outputs/quickstart")
-    parser.add_argument("--tasks", type=int, default=2, help="libero_spatial tasks to record")
+    parser.add_argument("--suite", default="libero_spatial", choices=["libero_spatial", "libero_object"])
+    parser.add_argument("--tasks", type=int, default=2, help="tasks 0..N-1 of the suite to record")
     parser.add_argument("--episodes-per-task", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
     parser.add_argument("--steps", type=int, default=200, help="training steps")
@@ -206,7 +230,30 @@ def _add_commands(subcommands) -> None:
     parser.add_argument(
         "--eval-max-steps", type=int, default=250, help="step cap of each closed-loop episode (the recording's cap)"
     )
+    parser.add_argument("--noisy-repeats", type=int, default=0, help="DART episodes per init state (see demos)")
+    parser.add_argument(
+        "--held-out-episodes", type=int, default=0, help="also evaluate this many init states per task not recorded"
+    )
+    parser.add_argument("--model-image-size", type=int, default=64, help="frame size into the model (demos: 128)")
     parser.set_defaults(run=_quickstart)
+
+    parser = subcommands.add_parser(
+        "report", help="success with Wilson intervals, margins over the paper's LIBERO table, paired McNemar"
+    )
+    parser.add_argument("runs", nargs="+", metavar="RUN", help="lerobot-eval output folder or its eval_info.json")
+    parser.add_argument(
+        "--out", required=True, help="folder for report.md/.csv/.json and the chart (kept if it exists)"
+    )
+    parser.add_argument(
+        "--paired",
+        nargs=2,
+        metavar=("REFERENCE", "INTERVENTION"),
+        help="two of the RUNs on the same episodes: discordant counts and the exact McNemar p-value",
+    )
+    parser.add_argument(
+        "--baselines", nargs="+", metavar="NAME", help="methods of the paper's LIBERO table (default: all)"
+    )
+    parser.set_defaults(run=_report)
 
 
 def _bench(args: argparse.Namespace) -> None:

@@ -33,7 +33,9 @@ def parse_step(text: str) -> int:
     return int(float(text.rstrip("KM")) * scale)
 
 
-def train_command(backbone: Path, dataset: Path, output: Path, steps: int, batch_size: int) -> list[str]:
+def train_command(
+    backbone: Path, dataset: Path, output: Path, steps: int, batch_size: int, model_image_size: int
+) -> list[str]:
     lerobot_train = Path(sys.executable).with_name("lerobot-train")
     return [
         str(lerobot_train),
@@ -43,7 +45,7 @@ def train_command(backbone: Path, dataset: Path, output: Path, steps: int, batch
         "--policy.push_to_hub=false",
         "--policy.proprio_hidden_dim=64",
         # 64x64 frames (4 vision tokens each, the paper uses 224x224: 49) keep 8+8 frames affordable on 2 cores.
-        "--policy.image_size=64",
+        f"--policy.image_size={model_image_size}",
         "--policy.action_head_hidden_dim=64",
         # A random tiny backbone learns from scratch: the paper's 2e-5 / 1e-4 are rates for fine-tuning a
         # pretrained one, and barely move it (docs/training.md has the measured runs).
@@ -105,20 +107,27 @@ def quickstart(
     train_steps: int,
     batch_size: int,
     eval_max_steps: int,
+    suite: str = "libero_spatial",
+    noisy_repeats: int = 0,
+    held_out_episodes: int = 0,
+    model_image_size: int = 64,
 ) -> Path:
+    """The main job; ``held_out_episodes`` more episodes per task evaluate init states the recording
+    never used (init states ``episodes_per_task``, ``episodes_per_task + 1``, ...)."""
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     print("[1/6] tiny Qwen3.5 backbone", flush=True)
     backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
     if not dataset.exists():
-        print(f"[2/6] scripted expert: {tasks} libero_spatial task(s) x {episodes_per_task} episode(s)", flush=True)
+        print(f"[2/6] scripted expert: {tasks} {suite} task(s) x {episodes_per_task} init state(s)", flush=True)
         results = record_demos(
             dataset,
-            [("libero_spatial", task_id) for task_id in range(tasks)],
+            [(suite, task_id) for task_id in range(tasks)],
             episodes_per_task=episodes_per_task,
             max_steps=max_steps,
             image_size=RECORDED_IMAGE_SIZE,
+            noisy_repeats=noisy_repeats,
         )
         print(success_table(results))
     else:
@@ -134,22 +143,26 @@ def quickstart(
     train_dir = output / "train"
     if train_dir.exists():
         raise FileExistsError(f"{train_dir} exists from an earlier run; remove it or choose another output folder")
-    losses = run_training(train_command(backbone, dataset, train_dir, train_steps, batch_size), output / "train.log")
+    command = train_command(backbone, dataset, train_dir, train_steps, batch_size, model_image_size)
+    losses = run_training(command, output / "train.log")
     curve = output / "loss_curve.png"
     save_loss_curve(losses, curve)
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     print(f"[5/6] loss curve: {curve}\n      checkpoint: {checkpoint.resolve()}", flush=True)
-    print(f"[6/6] closed loop on the training tasks and init states ({eval_max_steps}-step cap)", flush=True)
-    task_ids = list(range(tasks))
+    held_out = f" and {held_out_episodes} held-out" if held_out_episodes else ""
+    print(f"[6/6] closed loop on the training tasks and init states{held_out} ({eval_max_steps}-step cap)", flush=True)
     result = evaluate_checkpoint(
         checkpoint,
-        suite="libero_spatial",
-        task_ids=task_ids,
-        episodes_per_task=episodes_per_task,
+        suite=suite,
+        task_ids=list(range(tasks)),
+        episodes_per_task=episodes_per_task + held_out_episodes,
         episode_length=eval_max_steps,
         image_size=RECORDED_IMAGE_SIZE,
+        trained_init_states=episodes_per_task,
     )
     report = write_closed_loop_report(result, output / "eval")
-    print(success_table(result.episodes))
-    print(f"      closed-loop success {result.success_rate:.0%}; report: {report}", flush=True)
+    for name, episodes in result.split().items():
+        print(f"Episodes from {name}:\n{success_table(episodes)}")
+    rates = "; ".join(f"{rate:.0%} on {name}" for name, rate in result.success_rates().items())
+    print(f"      closed-loop success {rates}; report: {report}", flush=True)
     return checkpoint

@@ -5,6 +5,15 @@ observation pipeline: images rotated 180 degrees like the HuggingFaceVLA/libero 
 position, axis-angle, two finger joints), so a policy trained on the recording sees at evaluation what
 it saw in training. The dataset is written into a staging folder and moved into place at the end: an
 interrupted run leaves no half-written dataset.
+
+Noisy repeats (DART, Laskey et al. 2017) give a policy the states off the expert's path that a
+handful of clean demonstrations lack: the arm executes the expert's action plus temporally correlated
+noise on the approach (until the expert first closes the gripper: a push while the fingers close or
+while a bowl hangs from its rim loses the grasp, and the expert then fails), the expert corrects from
+wherever the noise took it, and the dataset's `action` column holds the expert's clean action (the
+label), not the executed one. Without them a policy trained on two
+demonstrations per task learns *when* the expert closes the gripper rather than *where*: it closes on
+schedule above a bowl it has not reached (docs/training.md).
 """
 
 from __future__ import annotations
@@ -20,12 +29,15 @@ import torch
 from tqdm import tqdm
 
 from lerobot_cotinyvla.data.rule_teacher import plan_units
-from lerobot_cotinyvla.data.scripted_expert import PickPlaceExpert
+from lerobot_cotinyvla.data.scripted_expert import Phase, PickPlaceExpert
 from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, suite_instructions
 
 THIRD_PERSON_KEY = "observation.images.image"
 WRIST_KEY = "observation.images.image2"
 LIBERO_FPS = 20
+# Per-step correlation of the noise added in noisy repeats: a drift over ~10 steps (0.5 s) that the
+# expert has to correct, rather than white noise that the controller averages away.
+NOISE_CORRELATION = 0.9
 
 
 def libero_features(image_size: int) -> dict:
@@ -75,6 +87,8 @@ class EpisodeResult:
     success: bool
     steps: int
     kept: bool
+    init_state: int = 0
+    action_noise: float = 0.0
 
 
 def _frame_uint8(image: torch.Tensor) -> np.ndarray:
@@ -91,10 +105,22 @@ def record_demos(
     seed: int = 0,
     keep_failures: bool = False,
     repo_id: str = "local/cotinyvla_libero_demos",
+    noisy_repeats: int = 0,
+    action_noise: float = 0.2,
 ) -> list[EpisodeResult]:
-    """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``."""
+    """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
+
+    Episode ``e`` of a task starts from LIBERO's init state ``e`` (as lerobot-eval's episode ``e``
+    does) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
+    position actions carry correlated noise of standard deviation ``action_noise``.
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    if noisy_repeats < 0 or (noisy_repeats and not 0 < action_noise <= 1):
+        raise ValueError(
+            f"noisy_repeats={noisy_repeats}, action_noise={action_noise}: expected noisy_repeats >= 0 and, "
+            "with repeats, 0 < action_noise <= 1 (the noise's standard deviation in the env's action units)"
+        )
     root = Path(root)
     if root.exists():
         raise FileExistsError(f"{root} exists; choose a new dataset folder or remove it")
@@ -110,11 +136,13 @@ def record_demos(
             robot_type="franka_panda",
             use_videos=False,
         )
-        progress = tqdm(total=len(tasks) * episodes_per_task, desc="recording LIBERO demos", unit="episode")
+        runs = [(init_state, noise) for init_state in range(episodes_per_task) for noise in range(1 + noisy_repeats)]
+        progress = tqdm(total=len(tasks) * len(runs), desc="recording LIBERO demos", unit="episode")
         for suite_name, task_id in tasks:
             env, env_preprocessor = make_task_env(suite_name, task_id, image_size)
             try:
-                for episode in range(episodes_per_task):
+                for init_state, repeat in runs:
+                    noise = np.random.default_rng([seed, task_id, init_state, repeat]) if repeat else None
                     results.append(
                         _record_episode(
                             dataset,
@@ -122,9 +150,11 @@ def record_demos(
                             env_preprocessor,
                             suite_name,
                             task_id,
-                            seed + episode,
+                            init_state,
                             max_steps,
                             keep_failures,
+                            noise_std=action_noise if repeat else 0.0,
+                            noise_rng=noise,
                         )
                     )
                     progress.update()
@@ -160,16 +190,26 @@ def privileged_state(simulator, target: str) -> dict:
     return state
 
 
-def _record_episode(dataset, env, env_preprocessor, suite_name, task_id, seed, max_steps, keep_failures):
-    raw, _ = env.reset(seed=seed)
+def _record_episode(
+    dataset, env, env_preprocessor, suite_name, task_id, init_state, max_steps, keep_failures, noise_std, noise_rng
+):
+    env.init_state_id = init_state
+    raw, _ = env.reset(seed=init_state)
     simulator = env._env.env  # robosuite env under LIBERO's wrapper: privileged object poses for the expert
     expert = PickPlaceExpert.for_env(simulator)
     success = False
     steps = 0
+    drift = np.zeros(3)
     for step in range(1, max_steps + 1):
         steps = step
         observation = policy_observation(raw, env_preprocessor)
         action = expert.act(privileged_state(simulator, expert.target_name))
+        executed = action
+        if noise_rng is not None and expert.phase < Phase.CLOSE:
+            innovation = noise_rng.normal(0.0, noise_std * np.sqrt(1 - NOISE_CORRELATION**2), 3)
+            drift = NOISE_CORRELATION * drift + innovation
+            executed = action.copy()
+            executed[:3] = np.clip(action[:3] + drift, -1.0, 1.0)
         dataset.add_frame(
             {
                 THIRD_PERSON_KEY: _frame_uint8(observation[THIRD_PERSON_KEY]),
@@ -179,7 +219,7 @@ def _record_episode(dataset, env, env_preprocessor, suite_name, task_id, seed, m
                 "task": env.task_description,
             }
         )
-        raw, _, terminated, _, info = env.step(action)
+        raw, _, terminated, _, info = env.step(executed)
         if info.get("is_success", False):
             success = True
             break
@@ -190,4 +230,4 @@ def _record_episode(dataset, env, env_preprocessor, suite_name, task_id, seed, m
         dataset.save_episode()
     else:
         dataset.clear_episode_buffer()
-    return EpisodeResult(suite_name, task_id, env.task_description, success, steps, kept)
+    return EpisodeResult(suite_name, task_id, env.task_description, success, steps, kept, init_state, noise_std)

@@ -1,1 +1,1 @@
-"""Evaluation in LeRobot's own rollout loop, with the PLAN/THINK each episode produced."""
+"""Evaluation: closed-loop runs in LeRobot's own rollout loop, their statistics, and `cotinyvla report`."""

@@ -30,16 +30,25 @@ class ClosedLoopEpisode:
     instruction: str
     success: bool
     reasoning: list[tuple[str | None, str | None]]  # (PLAN, THINK) of each chunk
+    init_state: int  # episode k of a task starts from its init state k
 
 
 @dataclass
 class ClosedLoopResult:
     episodes: list[ClosedLoopEpisode]  # per task in order; episode k of a task starts from init state k
     info: dict  # eval_policy_all's result, as lerobot-eval writes it to eval_info.json
+    trained_init_states: int  # init states 0..n-1 were in the training data; later ones are held out
 
-    @property
-    def success_rate(self) -> float:
-        return sum(e.success for e in self.episodes) / len(self.episodes)
+    def split(self) -> dict[str, list[ClosedLoopEpisode]]:
+        """The episodes from training init states and, if any, those from held-out ones."""
+        parts = {
+            "training init states": [e for e in self.episodes if e.init_state < self.trained_init_states],
+            "held-out init states": [e for e in self.episodes if e.init_state >= self.trained_init_states],
+        }
+        return {name: episodes for name, episodes in parts.items() if episodes}
+
+    def success_rates(self) -> dict[str, float]:
+        return {name: sum(e.success for e in part) / len(part) for name, part in self.split().items()}
 
 
 def evaluate_checkpoint(
@@ -50,8 +59,11 @@ def evaluate_checkpoint(
     episodes_per_task: int,
     episode_length: int,
     image_size: int,
+    trained_init_states: int,
     seed: int = 0,
 ) -> ClosedLoopResult:
+    """``episodes_per_task`` episodes of each task from init states 0, 1, ...; the first
+    ``trained_init_states`` of them are the ones the checkpoint was trained on."""
     prepare_libero()
     env_config = LiberoEnv(
         task=suite,
@@ -80,19 +92,28 @@ def evaluate_checkpoint(
         )
     policy.reset()  # closes the last episode's records
     instructions = suite_instructions(suite)
-    outcomes = [(int(t["task_id"]), bool(s)) for t in info["per_task"] for s in t["metrics"]["successes"]]
-    episodes = [
-        ClosedLoopEpisode(suite, task_id, instructions[task_id], success, [(c.plan, c.think) for c in chunks])
-        for (task_id, success), chunks in zip(outcomes, policy.engine.finished, strict=True)
+    outcomes = [
+        (int(t["task_id"]), init_state, bool(success))
+        for t in info["per_task"]
+        for init_state, success in enumerate(t["metrics"]["successes"])
     ]
-    return ClosedLoopResult(episodes, info)
+    episodes = [
+        ClosedLoopEpisode(
+            suite, task_id, instructions[task_id], success, [(c.plan, c.think) for c in chunks], init_state
+        )
+        for (task_id, init_state, success), chunks in zip(outcomes, policy.engine.finished, strict=True)
+    ]
+    return ClosedLoopResult(episodes, info, trained_init_states)
 
 
 def write_closed_loop_report(result: ClosedLoopResult, out: Path) -> Path:
     """`eval_info.json` (as lerobot-eval writes it) and a markdown page: success per task, reasoning samples."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_info.json").write_text(json.dumps(result.info, indent=2, default=str) + "\n")
-    lines = [success_table(result.episodes), "", "PLAN and the first THINKs of each episode:", ""]
+    lines = []
+    for name, episodes in result.split().items():
+        lines += [f"Episodes from {name}:", "", success_table(episodes), ""]
+    lines += ["PLAN and the first THINKs of each episode:", ""]
     for index, episode in enumerate(result.episodes, start=1):
         plan = episode.reasoning[0][0] if episode.reasoning else None
         lines.append(f"Episode {index} PLAN:\n\n```\n{plan}\n```\n")

@@ -1,0 +1,42 @@
+"""Recording expert episodes: noisy repeats start where their clean episode started and then leave its path."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from lerobot_cotinyvla.data.demos import record_demos
+
+needs_libero = pytest.mark.skipif(
+    "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
+)
+
+
+@needs_libero
+def test_noisy_repeat_starts_from_its_init_state_and_is_pushed_off_the_clean_path(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    results = record_demos(
+        tmp_path / "demos",
+        [("libero_spatial", 0)],
+        max_steps=30,
+        image_size=32,
+        keep_failures=True,
+        noisy_repeats=1,
+        action_noise=0.3,
+    )
+    assert [(r.init_state, r.action_noise) for r in results] == [(0, 0.0), (0, 0.3)]
+    dataset = LeRobotDataset("local/cotinyvla_libero_demos", root=tmp_path / "demos")
+    states = np.stack([dataset[i]["observation.state"].numpy() for i in range(len(dataset))])
+    clean, noisy = states[:30], states[30:]
+    np.testing.assert_allclose(noisy[0], clean[0], atol=1e-6)  # same init state, not the next one
+    assert np.abs(noisy[-1, :3] - clean[-1, :3]).max() > 0.005  # metres: the noise moved the arm
+
+
+@pytest.mark.parametrize(("repeats", "noise"), [(-1, 0.3), (1, 0.0), (1, 1.5)])
+def test_noisy_repeat_settings_out_of_range_are_refused_before_anything_is_written(tmp_path, repeats, noise):
+    with pytest.raises(ValueError, match="noisy_repeats"):
+        record_demos(tmp_path / "demos", [("libero_spatial", 0)], noisy_repeats=repeats, action_noise=noise)
+    assert not (tmp_path / "demos").exists()

@@ -1,0 +1,50 @@
+"""A tiny CoTinyVLA memorises a handful of samples through the real `lerobot-train`.
+
+The smallest proof that the training path learns: a dataset of four frames written to LeRobotDataset
+v3 files with its PLAN/THINK columns, the label index built from those files by the policy, and
+LeRobot's own training loop. Both losses must fall far below where they start; a head cut off from
+the optimiser, labels that never reach the loss or a gradient that stops short all leave one of them
+high.
+"""
+
+from __future__ import annotations
+
+from datasets_for_tests import build_dataset
+from test_lerobot_train import logged, run
+
+STEPS = 150
+# Measured (logged every 10 steps): action L1 0.67 -> 0.011 and reasoning CE 6.2 -> 0.22 at step 150.
+ACTION_L1_BELOW = 0.05
+REASONING_CE_BELOW = 0.5
+
+
+def test_tiny_policy_memorises_four_samples(tmp_path, tiny_backbone):
+    root = build_dataset(tmp_path / "four_frames", episodes=1, frames=4)
+    output = run(
+        [
+            "--policy.type=cotinyvla",
+            f"--policy.backbone={tiny_backbone}",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--policy.image_size=64",
+            "--policy.proprio_hidden_dim=32",
+            "--policy.action_head_hidden_dim=32",
+            "--policy.optimizer_lr_backbone=1e-3",
+            "--policy.optimizer_lr_heads=1e-3",
+            "--policy.paraphrase_prob=0",
+            "--dataset.repo_id=local/cotinyvla_test",
+            f"--dataset.root={root}",
+            "--batch_size=4",
+            "--num_workers=0",
+            "--wandb.enable=false",
+            f"--steps={STEPS}",
+            f"--save_freq={STEPS}",
+            "--log_freq=10",
+            f"--output_dir={tmp_path / 'run'}",
+        ],
+        cwd=tmp_path,
+    )
+    action_l1, reasoning_ce = logged(output, "action_l1"), logged(output, "reasoning_ce")
+    assert len(action_l1) == STEPS // 10 and all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
+    assert action_l1[-1] < ACTION_L1_BELOW < action_l1[0], action_l1
+    assert reasoning_ce[-1] < REASONING_CE_BELOW < reasoning_ce[0], reasoning_ce

@@ -1,0 +1,277 @@
+"""`cotinyvla report` wires lerobot-eval's per-episode successes into the paper's statistics, and refuses bad input.
+
+Every run here is an ``eval_info.json`` in lerobot-eval's own format, with success counts chosen in the test;
+the expected numbers are computed from those counts with the statistics layer, which test_statistics checks
+against the paper.
+"""
+
+import csv
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_cotinyvla.eval.report import (
+    REPORT_FILES,
+    build_report,
+    libero_baselines,
+    load_run,
+    write_report,
+)
+from lerobot_cotinyvla.eval.statistics import difference_interval, mcnemar_exact, wilson_interval
+
+COTINYVLA = str(Path(sys.executable).with_name("cotinyvla"))
+
+# (suite, task_id) -> successes of its episodes, episode k being init state k.
+COUNTS = {("libero_spatial", 0): (9, 10), ("libero_spatial", 1): (7, 10), ("libero_spatial", 2): (10, 10)}
+COUNTS |= {("libero_10", 0): (4, 10), ("libero_10", 1): (6, 10)}
+
+
+def outcomes(successes: int, episodes: int) -> list[bool]:
+    return [True] * successes + [False] * (episodes - successes)
+
+
+def write_eval_info(folder: Path, per_task: dict[tuple[str, int], list[bool]]) -> Path:
+    """An eval_info.json as `lerobot-eval` (eval_policy_all) writes it, tasks in the order given."""
+    folder.mkdir(parents=True, exist_ok=True)
+    tasks, groups = [], {}
+    for (suite, task_id), successes in per_task.items():
+        rewards = [float(s) for s in successes]
+        videos = [f"{folder}/videos/{suite}_{task_id}/eval_episode_{k}.mp4" for k in range(len(successes))]
+        metrics = {"sum_rewards": rewards, "max_rewards": rewards, "successes": successes, "video_paths": videos}
+        tasks.append({"task_group": suite, "task_id": task_id, "metrics": {**metrics, "predicted_video_paths": []}})
+        groups.setdefault(suite, []).extend(successes)
+
+    def aggregate(successes: list[bool]) -> dict:
+        rate = sum(successes) / len(successes)
+        return {"avg_sum_reward": rate, "avg_max_reward": rate, "pc_success": 100 * rate, "n_episodes": len(successes)}
+
+    everything = [s for successes in groups.values() for s in successes]
+    info = {
+        "per_task": tasks,
+        "per_group": {suite: aggregate(successes) for suite, successes in groups.items()},
+        "overall": {**aggregate(everything), "eval_s": 1.0, "eval_ep_s": 0.1},
+    }
+    (folder / "eval_info.json").write_text(json.dumps(info, indent=2))
+    return folder
+
+
+@pytest.fixture
+def run(tmp_path) -> Path:
+    return write_eval_info(tmp_path / "run", {task: outcomes(*counts) for task, counts in COUNTS.items()})
+
+
+def percents(*fractions: float, places: int = 1) -> list[float]:
+    return [round(100 * f, places) for f in fractions]
+
+
+def expected_row(suite, task_id, successes: int, episodes: int) -> dict:
+    return {
+        "suite": suite,
+        "task_id": task_id,
+        "successes": successes,
+        "episodes": episodes,
+        "rate": round(100 * successes / episodes, 1),
+        "wilson": percents(*wilson_interval(successes, episodes)),
+    }
+
+
+def test_success_tables_give_every_task_suite_and_the_run_its_count_and_wilson_interval(run, tmp_path):
+    # in the tables' order: a suite's tasks, then the suite; LIBERO's suites in the paper's order; then the run
+    spatial, long = (
+        [(t, c) for (suite, t), c in COUNTS.items() if suite == name] for name in ("libero_spatial", "libero_10")
+    )
+    expected = [expected_row("libero_spatial", task_id, *counts) for task_id, counts in spatial]
+    expected += [expected_row("libero_spatial", "all", 26, 30)]
+    expected += [expected_row("libero_10", task_id, *counts) for task_id, counts in long]
+    expected += [expected_row("libero_10", "all", 10, 20), expected_row("all", "all", 36, 50)]
+    write_report(build_report([str(run)], baselines=["SwiftVLA"]), tmp_path / "out")
+
+    with open(tmp_path / "out" / "report.csv", newline="") as file:
+        csv_rows = list(csv.DictReader(file))
+    json_rows = json.loads((tmp_path / "out" / "report.json").read_text())["success"]
+    assert {r["run"] for r in csv_rows} == {r["run"] for r in json_rows} == {str(run)}
+    from_csv = [
+        {
+            "suite": r["suite"],
+            "task_id": r["task_id"] if r["task_id"] == "all" else int(r["task_id"]),
+            "successes": int(r["successes"]),
+            "episodes": int(r["episodes"]),
+            "rate": float(r["rate"]),
+            "wilson": [float(r["wilson_low"]), float(r["wilson_high"])],
+        }
+        for r in csv_rows
+    ]
+    from_json = [
+        {
+            **{k: r[k] for k in ("suite", "task_id", "successes", "episodes", "rate")},
+            "wilson": [r["wilson_low"], r["wilson_high"]],
+        }
+        for r in json_rows
+    ]
+    assert from_csv == from_json == expected
+    assert expected_row("libero_spatial", "all", 26, 30)["wilson"] == [70.3, 94.7]  # the Wilson formula, not Wald
+
+
+def test_margin_is_the_run_against_the_printed_rate_of_500_episodes(run):
+    report = build_report([str(run)], baselines=["SwiftVLA"])
+    spatial = next(m for m in report.margins if m.suite == "libero_spatial")
+    swiftvla_spatial = 97.0  # tab:standard
+    diff, low, high = difference_interval(26, 30, swiftvla_spatial / 100 * 500, 500)
+    assert (spatial.baseline, spatial.baseline_rate) == ("SwiftVLA", swiftvla_spatial)
+    assert [spatial.margin, spatial.low, spatial.high] == percents(diff, low, high, places=2) == [-10.33, -22.59, 1.92]
+    assert spatial.tasks == 3  # of the suite's 10, which the markdown says
+
+
+def test_default_baselines_are_every_method_with_a_number_for_the_suite(run):
+    report = build_report([str(run)])
+    table = {b.name: b.success_rate for b in libero_baselines()}
+    for suite in ("libero_spatial", "libero_10"):
+        compared = {m.baseline for m in report.margins if m.suite == suite}
+        assert compared == {name for name, rates in table.items() if rates[suite] is not None}
+    assert "GraspVLA" not in {m.baseline for m in report.margins if m.suite == "libero_spatial"}  # null there
+    assert "GraspVLA" in {m.baseline for m in report.margins if m.suite == "libero_10"}
+    assert "CoTinyVLA" in compared  # the paper's own row: a reproduction reads its gap to the printed number
+
+
+def test_a_name_the_table_lists_at_several_sizes_picks_them_all():
+    names = [b.name for b in libero_baselines(["SmolVLA"])]
+    assert names == ["SmolVLA (0.24B)", "SmolVLA (0.45B)", "SmolVLA (2.25B)"]
+    assert [b.name for b in libero_baselines(["SmolVLA (0.45B)"])] == ["SmolVLA (0.45B)"]
+
+
+def test_an_unknown_baseline_is_an_error_listing_the_known_names(run):
+    with pytest.raises(ValueError, match=r"--baselines: unknown 'NoSuchVLA'.*SwiftVLA"):
+        build_report([str(run)], baselines=["SwiftVLA", "NoSuchVLA"])
+
+
+def paired_runs(tmp_path, drop_last_intervention_episode: bool = False) -> tuple[Path, Path]:
+    """Reference and intervention on the same 20 episodes: b = 1 (episode 0), c = 9 (episodes 3 to 11)."""
+    reference = [True] * 3 + [False] * 9 + [True] * 8
+    intervention = [False] + [True] * 19
+    tasks = [("libero_spatial", 4), ("libero_10", 7)]
+    ref = {task: reference[10 * i : 10 * i + 10] for i, task in enumerate(tasks)}
+    other = {task: intervention[10 * i : 10 * i + 10] for i, task in reversed(list(enumerate(tasks)))}
+    if drop_last_intervention_episode:
+        other[("libero_10", 7)] = other[("libero_10", 7)][:-1]
+    # lerobot-eval lists tasks in the order they finish; matching must not depend on it
+    return write_eval_info(tmp_path / "reference", ref), write_eval_info(tmp_path / "intervention", other)
+
+
+def test_paired_comparison_counts_discordant_episodes_and_gives_the_exact_mcnemar_p(tmp_path):
+    reference, intervention = paired_runs(tmp_path)
+    paired = build_report([str(reference), str(intervention)], paired=(str(reference), str(intervention))).paired
+    assert (paired.episodes, paired.reference_successes, paired.intervention_successes) == (20, 11, 19)
+    assert (paired.b, paired.c) == (1, 9)
+    assert paired.p_value == mcnemar_exact(1, 9) == 0.021484375
+
+
+def test_paired_runs_on_different_episodes_are_an_error_naming_one(tmp_path):
+    reference, intervention = paired_runs(tmp_path, drop_last_intervention_episode=True)
+    with pytest.raises(ValueError, match=f"only in {re.escape(str(reference))}.*libero_10 task 7 episode 9"):
+        build_report([str(reference), str(intervention)], paired=(str(reference), str(intervention)))
+
+
+def test_a_paired_run_must_be_one_of_the_runs(tmp_path):
+    reference, intervention = paired_runs(tmp_path)
+    with pytest.raises(ValueError, match=f"--paired: {re.escape(str(intervention))} is not one of the RUNs"):
+        build_report([str(reference)], paired=(str(reference), str(intervention)))
+
+
+def malform(info: dict, how: str) -> None:
+    task = info["per_task"][1]
+    if how == "no per_task":
+        del info["per_task"]
+    elif how == "no successes":
+        del task["metrics"]["successes"]
+    elif how == "successes as numbers":
+        task["metrics"]["successes"] = [int(s) for s in task["metrics"]["successes"]]
+    elif how == "a task twice":
+        info["per_task"].append(task)
+    elif how == "zero episodes":
+        task["metrics"]["successes"] = []
+    elif how == "cut short":
+        task["metrics"]["successes"] = task["metrics"]["successes"][:-1]
+
+
+@pytest.mark.parametrize(
+    ("how", "field"),
+    [
+        ("no per_task", "per_task: expected a non-empty list"),
+        ("no successes", "per_task[1].metrics.successes: expected a non-empty list"),
+        ("successes as numbers", "per_task[1].metrics.successes: expected true/false per episode, got 1"),
+        ("a task twice", "per_task[5]: task libero_spatial 1 is listed twice"),
+        ("zero episodes", "per_task[1].metrics.successes: expected a non-empty list"),
+        ("cut short", "per_group.libero_spatial.n_episodes is 30, but per_task lists 29"),
+    ],
+)
+def test_a_malformed_eval_info_is_an_error_naming_the_file_and_field(run, how, field):
+    file = run / "eval_info.json"
+    info = json.loads(file.read_text())
+    malform(info, how)
+    file.write_text(json.dumps(info))
+    with pytest.raises(ValueError) as error:
+        load_run(run)
+    assert str(error.value).startswith(f"{file}: {field}")
+
+
+def test_a_missing_eval_info_is_an_error_naming_the_file(tmp_path):
+    (tmp_path / "nothing").mkdir()
+    with pytest.raises(ValueError, match=re.escape(f"{tmp_path / 'nothing' / 'eval_info.json'}: no such file")):
+        load_run(tmp_path / "nothing")
+
+
+def test_writing_replaces_the_report_files_and_leaves_everything_else(run, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("a user's file")
+    (out / "report.md").write_text("an older report")
+    paths = write_report(build_report([str(run)], baselines=["SwiftVLA"]), out)
+    assert paths == [out / name for name in REPORT_FILES]
+    assert sorted(p.name for p in out.iterdir()) == sorted([*REPORT_FILES, "notes.txt"])  # no staging files left
+    assert (out / "notes.txt").read_text() == "a user's file"
+    assert (out / "report.md").read_text().startswith("# Success report")
+    assert (out / "success_vs_baselines.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_a_failed_write_leaves_the_previous_file_whole_and_no_staging_file(run, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.md").write_text("an older report")
+
+    def full_disk(source, target):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        write_report(build_report([str(run)], baselines=["SwiftVLA"]), out)
+    assert [p.name for p in out.iterdir()] == ["report.md"]
+    assert (out / "report.md").read_text() == "an older report"
+
+
+def test_cli_writes_the_four_files_and_prints_the_markdown(tmp_path):
+    reference, intervention = paired_runs(tmp_path)
+    out = tmp_path / "out"
+    command = [COTINYVLA, "report", str(reference), str(intervention), "--out", str(out)]
+    command += ["--paired", str(reference), str(intervention), "--baselines", "SwiftVLA", "pi_0.5"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert all((out / name).is_file() for name in REPORT_FILES)
+    assert result.stdout.startswith("# Success report") and "| 1 | 9 | 0.02148 |" in result.stdout
+    assert result.stdout.rstrip().splitlines()[-4:] == [str(out / name) for name in REPORT_FILES]
+
+
+def test_cli_reports_a_malformed_file_in_one_line_without_traceback(run, tmp_path):
+    (run / "eval_info.json").write_text(json.dumps({"per_group": {}, "overall": {}}))
+    result = subprocess.run(
+        [COTINYVLA, "report", str(run), "--out", str(tmp_path / "out")], capture_output=True, text=True
+    )
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [
+        f"cotinyvla report: error: {run / 'eval_info.json'}: per_task: expected a non-empty list of tasks, got None"
+    ]
+    assert not (tmp_path / "out").exists()  # nothing written before every run is read
