@@ -161,8 +161,7 @@ def quickstart(
         trained_init_states=episodes_per_task,
     )
     report = write_closed_loop_report(result, output / "eval")
-    for name, episodes in result.split().items():
-        print(f"Episodes from {name}:\n{success_table(episodes)}")
+    print(result.success_tables())
     rates = "; ".join(f"{rate:.0%} on {name}" for name, rate in result.success_rates().items())
     print(f"      closed-loop success {rates}; report: {report}", flush=True)
     return checkpoint

@@ -87,8 +87,8 @@ class EpisodeResult:
     success: bool
     steps: int
     kept: bool
-    init_state: int = 0
-    action_noise: float = 0.0
+    init_state: int
+    action_noise: float
 
 
 def _frame_uint8(image: torch.Tensor) -> np.ndarray:

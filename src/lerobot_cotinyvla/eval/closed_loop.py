@@ -50,6 +50,10 @@ class ClosedLoopResult:
     def success_rates(self) -> dict[str, float]:
         return {name: sum(e.success for e in part) / len(part) for name, part in self.split().items()}
 
+    def success_tables(self) -> str:
+        """Markdown: success per task, for training and held-out init states apart."""
+        return "\n\n".join(f"Episodes from {name}:\n\n{success_table(part)}" for name, part in self.split().items())
+
 
 def evaluate_checkpoint(
     checkpoint: str | Path,
@@ -110,10 +114,7 @@ def write_closed_loop_report(result: ClosedLoopResult, out: Path) -> Path:
     """`eval_info.json` (as lerobot-eval writes it) and a markdown page: success per task, reasoning samples."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_info.json").write_text(json.dumps(result.info, indent=2, default=str) + "\n")
-    lines = []
-    for name, episodes in result.split().items():
-        lines += [f"Episodes from {name}:", "", success_table(episodes), ""]
-    lines += ["PLAN and the first THINKs of each episode:", ""]
+    lines = [result.success_tables(), "", "PLAN and the first THINKs of each episode:", ""]
     for index, episode in enumerate(result.episodes, start=1):
         plan = episode.reasoning[0][0] if episode.reasoning else None
         lines.append(f"Episode {index} PLAN:\n\n```\n{plan}\n```\n")
