@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from lerobot.envs.configs import LiberoEnv
 
+from lerobot_cotinyvla.eval.libero_protocol import ENV_TYPE, CoTinyVLALiberoEnv
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -47,8 +47,8 @@ def test_every_policy_config_is_listed():
 def test_env_configs_use_the_papers_step_budgets(suite, budget):
     config = yaml.safe_load((CONFIGS / "env" / f"libero_{suite}.yaml").read_text())
     env = config["env"]
-    assert env.pop("type") == "libero"
-    libero = LiberoEnv(**env)
+    assert env.pop("type") == ENV_TYPE  # episode k on init state k at any batch size
+    libero = CoTinyVLALiberoEnv(**env)
     assert (libero.task, libero.episode_length) == (f"libero_{suite}", budget)
     # rendered at the public LIBERO datasets' (and our demos') resolution, not LeRobot's 360x360
     assert (libero.observation_height, libero.observation_width) == (256, 256)

@@ -8,15 +8,20 @@ import subprocess
 import sys
 from pathlib import Path
 
+import av
 import numpy as np
 import pytest
 import torch
 from conftest import policy_features
 
-from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, prepare_libero
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, make_task_env, policy_observation, prepare_libero
+from lerobot_cotinyvla.eval.episode_records import read_records
+from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv, episode_seed
+from lerobot_cotinyvla.eval.report import build_report
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
 )
@@ -103,3 +108,93 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
     assert info["overall"]["n_episodes"] == batch_size
     compiling = "generation passes compile with torch.compile(backend='eager', mode=None)"
     assert (compiling in result.stdout + result.stderr) == bool(compiled)
+
+
+def protocol_vector_env(n_envs: int, episode_length: int):
+    prepare_libero()
+    config = CoTinyVLALiberoEnv(
+        task="libero_spatial", task_ids=[0], episode_length=episode_length, observation_height=64, observation_width=64
+    )
+    return config.create_envs(n_envs=n_envs)["libero_spatial"][0]
+
+
+def simulator_state(sub_env) -> np.ndarray:
+    return sub_env.unwrapped._env.sim.get_state().flatten()
+
+
+def test_autoresets_after_episodes_end_do_not_skip_init_states():
+    """Gymnasium autoresets a finished sub-env on the next step (LeRobot's libero type then advances its init
+    state: the next batch skips init states); here only the rollout's own resets start episodes."""
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+
+    batch = protocol_vector_env(n_envs=3, episode_length=2)
+    single = protocol_vector_env(n_envs=1, episode_length=2)
+    try:
+        batch.reset(seed=[7, 8, 9], options={NEW_ROLLOUT_OPTION: True})
+        assert [e.unwrapped.episode for e in batch.envs] == [0, 1, 2]
+        for _ in range(4):  # two steps end every episode (truncated), the next two autoreset them
+            _, _, terminated, truncated, _ = batch.step(np.zeros((3, 7)))
+        batch.reset(seed=[10, 11, 12], options={NEW_ROLLOUT_OPTION: True})
+        assert [e.unwrapped.episode for e in batch.envs] == [3, 4, 5]
+        for episode in range(4):  # the same init state as episode 3 of a batch of one
+            single.reset(seed=[7 + episode], options={NEW_ROLLOUT_OPTION: True})
+        np.testing.assert_allclose(simulator_state(single.envs[0]), simulator_state(batch.envs[0]), atol=1e-9)
+        assert not np.allclose(simulator_state(batch.envs[0]), simulator_state(batch.envs[1]))
+        assert batch.envs[0].unwrapped.seed_used == single.envs[0].unwrapped.seed_used
+    finally:
+        batch.close()
+        single.close()
+
+
+def test_episode_seeds_derive_from_the_seed_suite_task_and_episode():
+    seeds = {episode_seed(7, suite, task, k) for suite in LIBERO_SUITES for task in range(10) for k in range(50)}
+    assert len(seeds) == len(LIBERO_SUITES) * 10 * 50
+    assert episode_seed(7, "libero_goal", 3, 4) == episode_seed(7, "libero_goal", 3, 4)
+    assert episode_seed(7, "libero_goal", 3, 4) != episode_seed(8, "libero_goal", 3, 4)
+
+
+def run_lerobot_eval(folder: Path, out: Path, batch_size: int, n_episodes: int) -> None:
+    command = [
+        str(Path(sys.executable).with_name("lerobot-eval")),
+        f"--config_path={CONFIGS / 'env' / 'libero_spatial.yaml'}",  # the paper's protocol, shortened below
+        f"--policy.path={folder}",
+        "--policy.device=cpu",
+        "--env.task_ids=[0]",
+        "--env.episode_length=9",
+        "--env.observation_height=96",
+        "--env.observation_width=96",
+        f"--env.records_dir={out / 'records'}",
+        f"--eval.n_episodes={n_episodes}",
+        f"--eval.batch_size={batch_size}",
+        f"--output_dir={out}",
+    ]
+    result = subprocess.run(
+        command, capture_output=True, text=True, timeout=900, env=dict(os.environ, HF_HUB_OFFLINE="1")
+    )
+    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+
+
+def test_lerobot_eval_records_each_episode_on_init_state_k_at_batch_sizes_1_and_3(libero_policy, tmp_path):
+    *_, folder = libero_policy
+    runs = {}
+    for batch_size in (1, 3):
+        out = tmp_path / f"batch{batch_size}"
+        run_lerobot_eval(folder, out, batch_size, n_episodes=4)
+        runs[batch_size] = out
+    records = {b: {(r["task_id"], r["episode"]): r for r in read_records(out / "records")} for b, out in runs.items()}
+    # Batch 3 runs two full batches: episodes 4 and 5 are recorded, and left out of eval_info.json.
+    assert sorted(records[3]) == [(0, k) for k in range(6)] and sorted(records[1]) == [(0, k) for k in range(4)]
+    for key, record in records[1].items():
+        assert record["init_state"] == key[1] == records[3][key]["init_state"]
+        assert record["seed"] == records[3][key]["seed"] == episode_seed(7, "libero_spatial", 0, key[1])
+        assert record["steps"] == 9 and len(record["chunks"]) == 2  # chunks at steps 0 and 8
+        assert [c["step"] for c in record["chunks"]] == [0, 8]
+        assert all(c["gripper_measured"] == "OPEN" for c in record["chunks"])  # an untrained arm barely moves
+    for out in runs.values():
+        report = build_report([str(out)])  # joins every record to eval_info.json's success, or raises
+        assert len(report.runs[0].records) == 4
+        assert report.consistency and report.consistency[-1].chunks == 8
+        video = out / "records" / records[1][(0, 0)]["video"]
+        with av.open(str(video)) as container:
+            assert container.streams.video[0].average_rate == 20
+            assert sum(1 for _ in container.decode(video=0)) == 10  # the first observation and one per step

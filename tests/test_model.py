@@ -183,6 +183,27 @@ def test_select_action_returns_one_action_in_the_dataset_range(make_config, stat
     assert bool((action.abs() <= 0.5 + 1e-6).all())
 
 
+def test_the_linear_head_fits_actions_at_the_ends_of_the_range_where_tanh_lags(make_config, stats):
+    """An expert's gripper command is always -1 or +1 after min/max normalisation, and saturated position
+    commands sit there too: tanh reaches them only as its pre-activation runs off, with vanishing gradient."""
+    generator = torch.Generator().manual_seed(0)
+    hidden_size = build(make_config, stats)[0].model.backbone.config.get_text_config().hidden_size
+    query = torch.randn(16, hidden_size, generator=generator)
+    targets = torch.randint(0, 2, (16, 8, 7), generator=generator).float() * 2 - 1
+    final_l1 = {}
+    for output in ("linear", "tanh"):
+        model = build(make_config, stats, action_head_output=output)[0].model
+        optimizer = torch.optim.Adam(model.action_head.parameters(), lr=1e-3)
+        for _ in range(300):  # measured: linear 0.15 -> 0.006, tanh 0.11 -> 0.037; at 1000 steps 0.002 vs 0.021
+            loss = (model.action_chunk(query) - targets).abs().mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        final_l1[output] = loss.item()
+        assert model.bounded_action_chunk(query).abs().max() <= 1.0  # executed actions stay in the range
+    assert final_l1["linear"] < 0.015 < final_l1["tanh"], final_l1
+
+
 def test_a_chunk_serves_eight_steps_and_the_plan_is_generated_once(make_config, stats):
     policy, pre, _ = build(make_config, stats)
     for step in range(9):

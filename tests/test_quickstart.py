@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.eval.episode_records import read_records
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
@@ -60,4 +61,11 @@ def test_quickstart_runs_end_to_end(tmp_path):
     assert re.search(r"closed-loop success \d+% on training init states; \d+% on held-out init states", result.stdout)
     info = json.loads((output / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
-    assert "Episode 1 PLAN:" in report and "THINK of chunk 1:" in report
+    assert "Episode 1 PLAN (THINK video: records/videos/libero_spatial_task0_episode0.mp4):" in report
+    assert "THINK of chunk 2:" in report  # 40 steps: five chunks
+    assert (output / "eval" / "records" / "videos" / "libero_spatial_task0_episode0.mp4").stat().st_size > 1000
+    records = read_records(output / "eval" / "records")
+    assert [(r["episode"], r["init_state"], len(r["chunks"])) for r in records] == [(0, 0, 5), (1, 1, 5)]
+    assert [r["success"] for r in records] == info["per_task"][0]["metrics"]["successes"]
+    summary = (output / "eval" / "report" / "report.md").read_text()
+    assert "| libero_spatial | 0 |" in summary and "## Reasoning consistency" in summary

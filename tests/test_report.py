@@ -15,13 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_cotinyvla.eval.report import (
-    REPORT_FILES,
-    build_report,
-    libero_baselines,
-    load_run,
-    write_report,
-)
+from lerobot_cotinyvla.eval.report import build_report, libero_baselines, load_run
+from lerobot_cotinyvla.eval.report_files import REPORT_FILES, write_report
 from lerobot_cotinyvla.eval.statistics import difference_interval, mcnemar_exact, wilson_interval
 
 COTINYVLA = str(Path(sys.executable).with_name("cotinyvla"))

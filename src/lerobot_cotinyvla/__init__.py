@@ -1,7 +1,8 @@
 """CoTinyVLA as a LeRobot policy: importing this package registers `--policy.type=cotinyvla`.
 
 Subpackages: `policy/` (the LeRobot policy, its network and inference engine), `data/` (expert
-demonstrations, PLAN/THINK annotation, paraphrases, CoT columns), `envs/` (LIBERO set-up),
+demonstrations, PLAN/THINK annotation, paraphrases, CoT columns), `envs/` (LIBERO set-up and
+`--env.type=cotinyvla_libero`, the paper's evaluation protocol), `eval/` (records, reports),
 `bench/` (`cotinyvla bench`). `reasoning.py` is the PLAN/THINK schema both the policy and the data
 tools speak.
 """
@@ -10,6 +11,7 @@ from lerobot_cotinyvla.versions import require_tested_versions
 
 require_tested_versions()
 
+from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv  # noqa: E402
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 
-__all__ = ["CoTinyVLAConfig"]
+__all__ = ["CoTinyVLAConfig", "CoTinyVLALiberoEnv"]

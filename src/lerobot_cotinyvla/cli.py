@@ -130,7 +130,8 @@ def _quickstart(args: argparse.Namespace) -> None:
 
 
 def _report(args: argparse.Namespace) -> None:
-    from lerobot_cotinyvla.eval.report import build_report, write_report
+    from lerobot_cotinyvla.eval.report import build_report
+    from lerobot_cotinyvla.eval.report_files import write_report
 
     report = build_report(args.runs, paired=args.paired, baselines=args.baselines)
     paths = write_report(report, args.out)

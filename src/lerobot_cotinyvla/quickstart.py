@@ -2,8 +2,9 @@
 
 tiny backbone -> LIBERO episodes recorded in the simulator -> rule-teacher PLAN/THINK and paraphrase
 columns -> `lerobot-train --policy.type=cotinyvla` -> loss curve (PNG) -> the checkpoint in closed
-loop on its training tasks and init states (LeRobot's evaluation loop), success per task and
-PLAN/THINK samples in `closed_loop.md`.
+loop on its training tasks and init states (LeRobot's evaluation loop): episode records, a THINK
+video per task, `cotinyvla report`'s files, success per task and PLAN/THINK samples in
+`closed_loop.md`.
 
 The closed-loop step is an overfitting check, not a measure of generalisation: it shows that
 observations, image orientation, normalisation, chunk order and un-normalisation agree between
@@ -153,6 +154,7 @@ def quickstart(
     print(f"[6/6] closed loop on the training tasks and init states{held_out} ({eval_max_steps}-step cap)", flush=True)
     result = evaluate_checkpoint(
         checkpoint,
+        output / "eval",
         suite=suite,
         task_ids=list(range(tasks)),
         episodes_per_task=episodes_per_task + held_out_episodes,

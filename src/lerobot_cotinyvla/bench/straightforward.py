@@ -91,6 +91,6 @@ class StraightforwardLoop:
             query = torch.tensor([ids + [layout.query_id]], device=state.device)
             hidden, _ = self.model.hidden_states(StreamInputs(query, None, *images, state))
             passes += 1
-        actions = self.model.action_chunk(hidden[:, -1])[0]
+        actions = self.model.bounded_action_chunk(hidden[:, -1])[0]
         self.records.append({"think_ids": think, "forward_passes": passes, "seconds": time.perf_counter() - started})
         return actions

@@ -1,9 +1,10 @@
-"""Closed-loop evaluation of a checkpoint in LeRobot's LIBERO env, keeping each episode's reasoning.
+"""Closed-loop evaluation of a checkpoint on LIBERO, as `lerobot-eval` runs it, with its records and report.
 
 This is `lerobot-eval`'s own pipeline (`make_env`, `make_policy`, the policy and env processors,
-`eval_policy_all`) called in process, so that the PLAN and THINKs the policy wrote survive the run:
-`lerobot-eval` keeps only successes and rewards. Episode k of a task starts from init state k, with
-`batch_size` 1 as here.
+`eval_policy_all`) called in process on `--env.type=cotinyvla_libero`: episode k of a task starts
+from init state k, and every episode leaves a record (PLAN, THINKs, measured gripper) in
+``out/records`` beside the run's ``eval_info.json``, with a THINK video of each task's first episode;
+`cotinyvla report` reads that folder as it reads any lerobot-eval output.
 """
 
 from __future__ import annotations
@@ -14,13 +15,16 @@ from pathlib import Path
 
 import torch
 from lerobot.configs import PreTrainedConfig
-from lerobot.envs.configs import LiberoEnv
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
 from lerobot_cotinyvla.data.demos import success_table
-from lerobot_cotinyvla.envs.libero import prepare_libero, suite_instructions
+from lerobot_cotinyvla.envs.libero import prepare_libero
+from lerobot_cotinyvla.eval.episode_records import read_records
+from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
+from lerobot_cotinyvla.eval.report import RECORDS_FOLDER, build_report
+from lerobot_cotinyvla.eval.report_files import write_report
 
 
 @dataclass
@@ -31,6 +35,7 @@ class ClosedLoopEpisode:
     success: bool
     reasoning: list[tuple[str | None, str | None]]  # (PLAN, THINK) of each chunk
     init_state: int  # episode k of a task starts from its init state k
+    video: str | None  # the THINK video, relative to the records folder
 
 
 @dataclass
@@ -57,6 +62,7 @@ class ClosedLoopResult:
 
 def evaluate_checkpoint(
     checkpoint: str | Path,
+    out: Path,
     *,
     suite: str,
     task_ids: list[int],
@@ -64,17 +70,21 @@ def evaluate_checkpoint(
     episode_length: int,
     image_size: int,
     trained_init_states: int,
-    seed: int = 0,
+    seed: int = 7,
 ) -> ClosedLoopResult:
     """``episodes_per_task`` episodes of each task from init states 0, 1, ...; the first
-    ``trained_init_states`` of them are the ones the checkpoint was trained on."""
+    ``trained_init_states`` of them are the ones the checkpoint was trained on. Writes ``out``'s
+    ``eval_info.json`` (as lerobot-eval does) and its records folder."""
     prepare_libero()
-    env_config = LiberoEnv(
+    out.mkdir(parents=True, exist_ok=True)
+    env_config = CoTinyVLALiberoEnv(
         task=suite,
         task_ids=task_ids,
         episode_length=episode_length,
         observation_height=image_size,
         observation_width=image_size,
+        records_dir=str(out / RECORDS_FOLDER),
+        think_videos="first:1",
     )
     policy_config = PreTrainedConfig.from_pretrained(checkpoint)
     policy_config.pretrained_path = Path(checkpoint)
@@ -94,30 +104,31 @@ def evaluate_checkpoint(
             n_episodes=episodes_per_task,
             start_seed=seed,
         )
-    policy.reset()  # closes the last episode's records
-    instructions = suite_instructions(suite)
-    outcomes = [
-        (int(t["task_id"]), init_state, bool(success))
-        for t in info["per_task"]
-        for init_state, success in enumerate(t["metrics"]["successes"])
-    ]
+    (out / "eval_info.json").write_text(json.dumps(info, indent=2, default=str) + "\n")
     episodes = [
         ClosedLoopEpisode(
-            suite, task_id, instructions[task_id], success, [(c.plan, c.think) for c in chunks], init_state
+            r["suite"],
+            r["task_id"],
+            r["task"],
+            r["success"],
+            [(r["plan"], c["think"]) for c in r["chunks"]],
+            r["init_state"],
+            r["video"],
         )
-        for (task_id, init_state, success), chunks in zip(outcomes, policy.engine.finished, strict=True)
+        for r in sorted(read_records(out / RECORDS_FOLDER), key=lambda r: (r["task_id"], r["episode"]))
     ]
     return ClosedLoopResult(episodes, info, trained_init_states)
 
 
 def write_closed_loop_report(result: ClosedLoopResult, out: Path) -> Path:
-    """`eval_info.json` (as lerobot-eval writes it) and a markdown page: success per task, reasoning samples."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "eval_info.json").write_text(json.dumps(result.info, indent=2, default=str) + "\n")
+    """In ``out`` (the evaluation's folder): `cotinyvla report`'s files under ``report/`` and a markdown
+    page, ``closed_loop.md``: success per task, reasoning samples, the THINK videos."""
+    write_report(build_report([str(out)]), out / "report")
     lines = [result.success_tables(), "", "PLAN and the first THINKs of each episode:", ""]
     for index, episode in enumerate(result.episodes, start=1):
         plan = episode.reasoning[0][0] if episode.reasoning else None
-        lines.append(f"Episode {index} PLAN:\n\n```\n{plan}\n```\n")
+        video = f" (THINK video: {RECORDS_FOLDER}/{episode.video})" if episode.video else ""
+        lines.append(f"Episode {index} PLAN{video}:\n\n```\n{plan}\n```\n")
         for chunk_index, (_, think) in enumerate(episode.reasoning[:3], start=1):
             lines.append(f"THINK of chunk {chunk_index}:\n\n```\n{think}\n```\n")
     report = out / "closed_loop.md"

@@ -15,22 +15,24 @@ Three views of the same episodes:
 - the exact McNemar test of two runs on the same episodes (``mcnemar_exact``), e.g. a test-time intervention
   against its reference.
 
+A run evaluated with ``--env.type=cotinyvla_libero --env.records_dir=OUTPUT_DIR/records`` also has per-episode
+records (``eval/episode_records.py``) beside its ``eval_info.json``. They are joined to its episodes exactly (every
+episode has one record, with the same success) and add the reasoning-consistency figures
+(``eval/reasoning_consistency.py``) and the init state of every episode, which a paired test then checks.
+
 Rates and bounds are percent to one decimal, margins percentage points to two, as the paper prints them.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import os
-import secrets
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_cotinyvla.eval.report_plots import success_chart
+from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, read_records
+from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency, reasoning_consistency
 from lerobot_cotinyvla.eval.statistics import (
     difference_interval,
     load_published_results,
@@ -43,7 +45,8 @@ STANDARD_TASKS_PER_SUITE = 10
 BASELINE_EPISODES_PER_SUITE = STANDARD_TRIALS_PER_TASK * STANDARD_TASKS_PER_SUITE
 ALL = "all"  # the suite or task_id of a row that pools a suite's tasks, or a run's suites
 LIBERO_SUITES = tuple(load_published_results()["suites"])
-REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
+RECORDS_FOLDER = "records"  # beside eval_info.json: where `--env.records_dir` is expected
+RECORD_FIELDS = ("suite", "task_id", "episode", "init_state", "success", "plan", "plan_steps", "chunks")
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class EvalRun:
     name: str  # the path as given, so two runs from folders with the same name stay apart
     path: Path  # the eval_info.json read
     episodes: tuple[Episode, ...]
+    records: tuple[dict, ...] = ()  # per episode, in the order of ``episodes``; empty without records
 
 
 def load_run(path: str | Path) -> EvalRun:
@@ -87,7 +91,45 @@ def load_run(path: str | Path) -> EvalRun:
         seen.add((suite, task_id))
         episodes += [Episode(suite, task_id, index, success) for index, success in enumerate(successes)]
     _check_aggregates(file, info, episodes)
-    return EvalRun(str(path), file, tuple(episodes))
+    return EvalRun(str(path), file, tuple(episodes), _joined_records(file.parent / RECORDS_FOLDER, episodes))
+
+
+def _joined_records(folder: Path, episodes: list[Episode]) -> tuple[dict, ...]:
+    """The record of every episode, checked against eval_info.json's successes; () when there are none.
+
+    Records of episodes past a task's ``n_episodes`` (the rest of lerobot-eval's last batch) are left out.
+    """
+    file = folder / RECORDS_FILE
+    if not file.is_file():
+        return ()
+    by_episode: dict[tuple, dict] = {}
+    for number, record in enumerate(read_records(file), start=1):
+        missing = [f for f in RECORD_FIELDS if f not in record] if isinstance(record, dict) else list(RECORD_FIELDS)
+        if missing:
+            raise ValueError(f"{file}, line {number}: expected an episode record with {', '.join(missing)}")
+        key = (record["suite"], record["task_id"], record["episode"])
+        if key in by_episode:
+            raise ValueError(f"{file}, line {number}: {key[0]} task {key[1]} episode {key[2]} is recorded twice")
+        by_episode[key] = record
+    tasks = {(e.suite, e.task_id) for e in episodes}
+    stray = sorted({key[:2] for key in by_episode} - tasks)
+    if stray:
+        raise ValueError(f"{file}: records of tasks the eval_info.json does not list: {stray[:5]}")
+    joined = []
+    for e in episodes:
+        record = by_episode.get((e.suite, e.task_id, e.index))
+        if record is None:
+            raise ValueError(
+                f"{file}: no record of {e.suite} task {e.task_id} episode {e.index} "
+                "(the records are another run's, or were cut short)"
+            )
+        if record["success"] != e.success:
+            raise ValueError(
+                f"{file}: {e.suite} task {e.task_id} episode {e.index}: the record's success is {record['success']}, "
+                f"eval_info.json's is {e.success}; the records belong to another run"
+            )
+        joined.append(record)
+    return tuple(joined)
 
 
 def eval_info_file(path: str | Path) -> Path:
@@ -236,6 +278,18 @@ def paired_comparison(reference: EvalRun, intervention: EvalRun) -> PairedCompar
                 f"--paired: {len(only)} episodes are only in {run.name} (first: {listed}); "
                 "a paired test needs both runs on the same episodes"
             )
+    if reference.records and intervention.records:
+        init_states = [
+            {(r["suite"], r["task_id"], r["episode"]): r["init_state"] for r in run.records}
+            for run in (reference, intervention)
+        ]
+        differing = sorted(k for k in init_states[0] if init_states[0][k] != init_states[1][k])
+        if differing:
+            s, t, i = differing[0]
+            raise ValueError(
+                f"--paired: {len(differing)} episodes start from different init states in the two runs "
+                f"(first: {s} task {t} episode {i}: {init_states[0][differing[0]]} vs {init_states[1][differing[0]]})"
+            )
     b = sum(ref[k] and not other[k] for k in ref)
     c = sum(other[k] and not ref[k] for k in ref)
     return PairedComparison(
@@ -250,6 +304,7 @@ class Report:
     baselines: list[Baseline]
     margins: list[Margin]
     paired: PairedComparison | None
+    consistency: list[ReasoningConsistency]
 
 
 def build_report(
@@ -269,128 +324,22 @@ def build_report(
         comparison = paired_comparison(*pair)
     chosen = libero_baselines(baselines)
     rows = [row for run in runs for row in success_rows(run)]
-    return Report(runs, rows, chosen, margins(rows, chosen), comparison)
+    return Report(runs, rows, chosen, margins(rows, chosen), comparison, consistency_rows(runs))
 
 
-def write_report(report: Report, out: str | Path) -> list[Path]:
-    """The four REPORT_FILES in ``out``, each replaced atomically; nothing else there is touched."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    contents = [
-        report_markdown(report).encode(),
-        report_csv(report).encode(),
-        (json.dumps(report_json(report), indent=2) + "\n").encode(),
-        success_chart(report.rows, report.baselines),
-    ]
-    paths = [out / name for name in REPORT_FILES]
-    for path, content in zip(paths, contents, strict=True):
-        _replace_atomically(path, content)
-    return paths
-
-
-def _replace_atomically(path: Path, content: bytes) -> None:
-    """Written beside ``path`` and renamed over it, so a reader sees the old file or the new one, never half."""
-    staging = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(staging, "xb") as file:
-            file.write(content)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(staging, path)
-    finally:
-        staging.unlink(missing_ok=True)
-
-
-def report_csv(report: Report) -> str:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(SuccessRow.__dataclass_fields__), lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(asdict(row) for row in report.rows)
-    return buffer.getvalue()
-
-
-def report_json(report: Report) -> dict:
-    return {
-        "confidence": 0.95,
-        "baseline_episodes_per_suite": BASELINE_EPISODES_PER_SUITE,
-        "runs": [{"name": r.name, "eval_info": str(r.path), "episodes": len(r.episodes)} for r in report.runs],
-        "success": [asdict(row) for row in report.rows],
-        "baselines": [asdict(b) for b in report.baselines],
-        "margins": [asdict(m) for m in report.margins],
-        "paired": asdict(report.paired) if report.paired else None,
-    }
-
-
-def report_markdown(report: Report) -> str:
-    lines = ["# Success report", "", "## Success per suite", ""]
-    lines += _table(
-        ["run", "suite", "successes", "success %", "Wilson 95%"],
-        [
-            [r.run, r.suite, f"{r.successes}/{r.episodes}", f"{r.rate:.1f}", _interval(r)]
-            for r in report.rows
-            if r.task_id == ALL
-        ],
-    )
-    lines += ["", "## Success per task", ""]
-    lines += _table(
-        ["run", "suite", "task", "successes", "success %", "Wilson 95%"],
-        [
-            [r.run, r.suite, str(r.task_id), f"{r.successes}/{r.episodes}", f"{r.rate:.1f}", _interval(r)]
-            for r in report.rows
-            if r.task_id != ALL
-        ],
-    )
-    if report.margins:
-        lines += [
-            "",
-            "## Margins over the paper's standard LIBERO table",
-            "",
-            "Run minus the printed rate, in percentage points, with the unpooled normal 95% interval. The baselines "
-            f"publish percentages only: each is taken as that rate of {BASELINE_EPISODES_PER_SUITE} episodes, the "
-            f"standard protocol ({STANDARD_TRIALS_PER_TASK} trials x {STANDARD_TASKS_PER_SUITE} tasks per suite).",
-        ]
-        partial = sorted({(m.run, m.suite, m.tasks) for m in report.margins if m.tasks < STANDARD_TASKS_PER_SUITE})
-        if partial:
-            lines.append("")
-        for run, suite, tasks in partial:
-            lines.append(f"- {run} covers {tasks} of the {STANDARD_TASKS_PER_SUITE} tasks of {suite}.")
-        for run in report.runs:
-            mine = [m for m in report.margins if m.run == run.name]
-            if not mine:  # no LIBERO suite in this run
-                continue
-            suites = list(dict.fromkeys(m.suite for m in mine))
-            cells = {
-                (m.baseline, m.suite): f"{m.baseline_rate:.1f}: {m.margin:+.2f} [{m.low:+.2f}, {m.high:+.2f}]"
-                for m in mine
-            }
-            lines += ["", f"### {run.name}", ""] + _table(
-                ["baseline", *(f"{s} (baseline %: margin [95%])" for s in suites)],
-                [
-                    [b.name, *(cells.get((b.name, s), "n/a") for s in suites)]
-                    for b in report.baselines
-                    if any((b.name, s) in cells for s in suites)
-                ],
-            )
-    if report.paired:
-        p = report.paired
-        lines += ["", "## Paired comparison (exact McNemar)", ""] + _table(
-            ["reference", "intervention", "episodes", "reference successes", "intervention successes", "b", "c", "p"],
-            [
-                [p.reference, p.intervention]
-                + [str(n) for n in (p.episodes, p.reference_successes, p.intervention_successes, p.b, p.c)]
-                + [f"{p.p_value:.4g}"]
-            ],
-        )
-        lines += ["", "b: episodes the reference solved and the intervention failed; c: the reverse."]
-    return "\n".join(lines) + "\n"
-
-
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
-
-
-def _interval(row: SuccessRow) -> str:
-    return f"[{row.wilson_low:.1f}, {row.wilson_high:.1f}]"
+def consistency_rows(runs: list[EvalRun]) -> list[ReasoningConsistency]:
+    """Per run with records: one row per suite, then one over the run's suites."""
+    rows = []
+    for run in runs:
+        suites = _suites(run.episodes) if run.records else []
+        groups = [(suite, [r for r in run.records if r["suite"] == suite]) for suite in suites]
+        if groups:
+            groups.append((ALL, list(run.records)))
+        for suite, records in groups:
+            row = reasoning_consistency(run.name, suite, records)
+            if row is not None:
+                rows.append(row)
+    return rows
 
 
 def _percents(*fractions: float, places: int = 1) -> tuple[float, ...]:

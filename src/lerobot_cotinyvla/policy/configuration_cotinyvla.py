@@ -13,6 +13,7 @@ from lerobot_cotinyvla.policy.scheduler import WarmupRatioSchedulerConfig
 
 VIEW_CHOICES = ("both", "third", "wrist")
 DTYPE_CHOICES = ("float32", "bfloat16")
+ACTION_HEAD_OUTPUTS = ("linear", "tanh")
 
 
 @PreTrainedConfig.register_subclass("cotinyvla")
@@ -53,6 +54,11 @@ class CoTinyVLAConfig(PreTrainedConfig):
         load_backbone_weights: load `backbone`'s pretrained weights for a fresh policy.
         proprio_hidden_dim: hidden width of the 2-layer proprio MLP (8 -> 1024 -> hidden: ~1M params).
         action_head_hidden_dim: hidden width of the 2-layer action head on the query token.
+        action_head_output: "linear" trains the head's raw output against the min/max-normalised
+            actions and clamps it to [-1, 1] at inference; "tanh" squashes it in training too, as
+            version 0.1 did (its checkpoints, whose config.json lacks this field, load with it). A
+            scripted or teleoperated expert's actions sit at the range's ends (the gripper always, a
+            saturated position command often), where tanh's gradient vanishes and L1 under-shoots.
         max_plan_tokens / max_think_tokens: greedy-decoding caps at inference; with constrained_think
             the THINK is decoded under its schema instead (template inserted, Gripper one of three
             values, Phase step one of the PLAN's) and each free slot is capped at
@@ -112,6 +118,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     # Heads.
     proprio_hidden_dim: int = 1024
     action_head_hidden_dim: int = 1024
+    action_head_output: str = "linear"
 
     # Reasoning.
     prompt_opens_user_turn: bool = False  # the 0.1 stream (see Other fields); set for 0.1 checkpoints on load
@@ -152,6 +159,10 @@ class CoTinyVLAConfig(PreTrainedConfig):
             raise ValueError(f"views: expected one of {VIEW_CHOICES}, got {self.views!r}")
         if self.dtype not in DTYPE_CHOICES:
             raise ValueError(f"dtype: expected one of {DTYPE_CHOICES}, got {self.dtype!r}")
+        if self.action_head_output not in ACTION_HEAD_OUTPUTS:
+            raise ValueError(
+                f"action_head_output: expected one of {ACTION_HEAD_OUTPUTS}, got {self.action_head_output!r}"
+            )
         if self.frames_per_view < 1:
             raise ValueError(f"frames_per_view: expected at least 1, got {self.frames_per_view}")
         if self.n_action_steps > self.chunk_size:

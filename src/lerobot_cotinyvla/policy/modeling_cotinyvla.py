@@ -187,6 +187,8 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
         saved_fields = json.loads((backbone_dir.parent / CONFIG_NAME).read_text())
         if "prompt_opens_user_turn" not in saved_fields:  # saved by 0.1: trained on its stream
             config.prompt_opens_user_turn = True
+        if "action_head_output" not in saved_fields:  # saved before the linear head: trained through tanh
+            config.action_head_output = "tanh"
         policy = super().from_pretrained(
             pretrained_name_or_path, config=config, strict=strict, backbone_dir=backbone_dir, **kwargs
         )

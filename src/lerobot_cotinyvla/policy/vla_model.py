@@ -183,6 +183,13 @@ class CoTinyVLAModel(nn.Module):
         return logits.index_copy(-1, self.reasoning_token_ids, hidden @ output_rows.T)
 
     def action_chunk(self, query_hidden: torch.Tensor) -> torch.Tensor:
-        """(B, H) hidden state at the action query -> (B, chunk_size, action_dim) in [-1, 1] (normalised)."""
-        chunk = self.action_head(query_hidden.float().to(self.action_head[0].weight.dtype))
-        return torch.tanh(chunk.float()).view(-1, self.config.chunk_size, self.config.action_dim)
+        """(B, H) hidden state at the action query -> (B, chunk_size, action_dim) normalised actions, the
+        output the action loss trains (unbounded for a "linear" head)."""
+        chunk = self.action_head(query_hidden.float().to(self.action_head[0].weight.dtype)).float()
+        if self.config.action_head_output == "tanh":
+            chunk = torch.tanh(chunk)
+        return chunk.view(-1, self.config.chunk_size, self.config.action_dim)
+
+    def bounded_action_chunk(self, query_hidden: torch.Tensor) -> torch.Tensor:
+        """The chunk to execute: `action_chunk` inside the dataset's action range ([-1, 1] normalised)."""
+        return self.action_chunk(query_hidden).clamp(-1.0, 1.0)

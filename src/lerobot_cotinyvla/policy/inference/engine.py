@@ -27,7 +27,7 @@ from lerobot_cotinyvla.policy.inference.decoding import SchemaThinkDecoder, Span
 from lerobot_cotinyvla.policy.inference.episode_state import EpisodeState, PendingWindow, Stream, frame_at
 from lerobot_cotinyvla.policy.inference.generation_graphs import GenerationGraphs
 from lerobot_cotinyvla.policy.inference.interventions import Frame, Intervention, stack_frames
-from lerobot_cotinyvla.policy.inference.records import STAGES, ChunkRecord, StageTimer
+from lerobot_cotinyvla.policy.inference.records import STAGES, ChunkRecord, StageTimer, publish_chunk
 from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
 from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel, StreamInputs
 from lerobot_cotinyvla.reasoning import ReasoningFormatError, parse_plan, parse_think
@@ -201,10 +201,11 @@ class ClosedLoopEngine:
         forward_passes += cursor.forward_passes
 
         with timer.stage("action_head"):
-            actions = self.model.action_chunk(query_hidden)[0]
+            actions = self.model.bounded_action_chunk(query_hidden)[0]
 
         think_text = None if think is None else layout.tokenizer.decode(think.ids)
         record = ChunkRecord(
+            step=episode.step,
             plan=episode.plan_text,
             think=think_text,
             think_ids=None if think is None else think.ids,
@@ -220,6 +221,7 @@ class ClosedLoopEngine:
         )
         episode.streamed_frame_seconds = 0.0
         episode.chunks.append(record)
+        publish_chunk(env_index, record)
         logger.debug("env %d chunk %d: %s", env_index, len(episode.chunks), record)
         return actions
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -27,9 +28,11 @@ class ChunkRecord:
     ("generation": the passes after the first, and every logits projection) and the "action_head".
     ``forward_passes`` counts the passes made when the chunk was due (PLAN included on the first
     chunk). ``streamed_frame_seconds`` is the frame ingestion done in the steps before the chunk was
-    due, while the previous chunk executed.
+    due, while the previous chunk executed. ``step`` is the environment step of the observation the
+    chunk was computed from (0: the first observation of the episode).
     """
 
+    step: int
     plan: str | None
     think: str | None
     think_ids: list[int] | None
@@ -87,3 +90,20 @@ class StageTimer:
     def sync(self) -> None:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
+
+
+# An evaluation env that records episodes in this process (`eval/episode_records.py`) listens here for
+# the chunks the policy computes: the env knows the episode (task, init state, success), the policy
+# its reasoning, and neither holds the other.
+_chunk_listeners: list[Callable[[int, ChunkRecord], None]] = []
+
+
+def listen_to_chunks(listener: Callable[[int, ChunkRecord], None]) -> Callable[[], None]:
+    """Call ``listener(env_index, record)`` for every chunk computed in this process; returns the remover."""
+    _chunk_listeners.append(listener)
+    return lambda: _chunk_listeners.remove(listener)
+
+
+def publish_chunk(env_index: int, record: ChunkRecord) -> None:
+    for listener in _chunk_listeners:
+        listener(env_index, record)

@@ -1,0 +1,174 @@
+"""The files of `cotinyvla report`: markdown, CSV, JSON and the chart of a `Report`, each written atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import secrets
+from dataclasses import asdict
+from pathlib import Path
+
+from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency
+from lerobot_cotinyvla.eval.report import (
+    ALL,
+    BASELINE_EPISODES_PER_SUITE,
+    STANDARD_TASKS_PER_SUITE,
+    STANDARD_TRIALS_PER_TASK,
+    Report,
+    SuccessRow,
+)
+from lerobot_cotinyvla.eval.report_plots import success_chart
+
+REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
+
+
+def write_report(report: Report, out: str | Path) -> list[Path]:
+    """The four REPORT_FILES in ``out``, each replaced atomically; nothing else there is touched."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    contents = [
+        report_markdown(report).encode(),
+        report_csv(report).encode(),
+        (json.dumps(report_json(report), indent=2) + "\n").encode(),
+        success_chart(report.rows, report.baselines),
+    ]
+    paths = [out / name for name in REPORT_FILES]
+    for path, content in zip(paths, contents, strict=True):
+        _replace_atomically(path, content)
+    return paths
+
+
+def _replace_atomically(path: Path, content: bytes) -> None:
+    """Written beside ``path`` and renamed over it, so a reader sees the old file or the new one, never half."""
+    staging = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(staging, "xb") as file:
+            file.write(content)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(staging, path)
+    finally:
+        staging.unlink(missing_ok=True)
+
+
+def report_csv(report: Report) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(SuccessRow.__dataclass_fields__), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(asdict(row) for row in report.rows)
+    return buffer.getvalue()
+
+
+def report_json(report: Report) -> dict:
+    return {
+        "confidence": 0.95,
+        "baseline_episodes_per_suite": BASELINE_EPISODES_PER_SUITE,
+        "runs": [{"name": r.name, "eval_info": str(r.path), "episodes": len(r.episodes)} for r in report.runs],
+        "success": [asdict(row) for row in report.rows],
+        "baselines": [asdict(b) for b in report.baselines],
+        "margins": [asdict(m) for m in report.margins],
+        "paired": asdict(report.paired) if report.paired else None,
+        "reasoning_consistency": [{**asdict(c), "regression_rate": c.regression_rate} for c in report.consistency],
+    }
+
+
+def report_markdown(report: Report) -> str:
+    lines = ["# Success report", "", "## Success per suite", ""]
+    lines += _table(
+        ["run", "suite", "successes", "success %", "Wilson 95%"],
+        [
+            [r.run, r.suite, f"{r.successes}/{r.episodes}", f"{r.rate:.1f}", _interval(r)]
+            for r in report.rows
+            if r.task_id == ALL
+        ],
+    )
+    lines += ["", "## Success per task", ""]
+    lines += _table(
+        ["run", "suite", "task", "successes", "success %", "Wilson 95%"],
+        [
+            [r.run, r.suite, str(r.task_id), f"{r.successes}/{r.episodes}", f"{r.rate:.1f}", _interval(r)]
+            for r in report.rows
+            if r.task_id != ALL
+        ],
+    )
+    if report.margins:
+        lines += [
+            "",
+            "## Margins over the paper's standard LIBERO table",
+            "",
+            "Run minus the printed rate, in percentage points, with the unpooled normal 95% interval. The baselines "
+            f"publish percentages only: each is taken as that rate of {BASELINE_EPISODES_PER_SUITE} episodes, the "
+            f"standard protocol ({STANDARD_TRIALS_PER_TASK} trials x {STANDARD_TASKS_PER_SUITE} tasks per suite).",
+        ]
+        partial = sorted({(m.run, m.suite, m.tasks) for m in report.margins if m.tasks < STANDARD_TASKS_PER_SUITE})
+        if partial:
+            lines.append("")
+        for run, suite, tasks in partial:
+            lines.append(f"- {run} covers {tasks} of the {STANDARD_TASKS_PER_SUITE} tasks of {suite}.")
+        for run in report.runs:
+            mine = [m for m in report.margins if m.run == run.name]
+            if not mine:  # no LIBERO suite in this run
+                continue
+            suites = list(dict.fromkeys(m.suite for m in mine))
+            cells = {
+                (m.baseline, m.suite): f"{m.baseline_rate:.1f}: {m.margin:+.2f} [{m.low:+.2f}, {m.high:+.2f}]"
+                for m in mine
+            }
+            lines += ["", f"### {run.name}", ""] + _table(
+                ["baseline", *(f"{s} (baseline %: margin [95%])" for s in suites)],
+                [
+                    [b.name, *(cells.get((b.name, s), "n/a") for s in suites)]
+                    for b in report.baselines
+                    if any((b.name, s) in cells for s in suites)
+                ],
+            )
+    if report.paired:
+        p = report.paired
+        lines += ["", "## Paired comparison (exact McNemar)", ""] + _table(
+            ["reference", "intervention", "episodes", "reference successes", "intervention successes", "b", "c", "p"],
+            [
+                [p.reference, p.intervention]
+                + [str(n) for n in (p.episodes, p.reference_successes, p.intervention_successes, p.b, p.c)]
+                + [f"{p.p_value:.4g}"]
+            ],
+        )
+        lines += ["", "b: episodes the reference solved and the intervention failed; c: the reverse."]
+    if report.consistency:
+        lines += _consistency_markdown(report.consistency)
+    return "\n".join(lines) + "\n"
+
+
+def _consistency_markdown(rows: list[ReasoningConsistency]) -> list[str]:
+    lines = ["", "## Reasoning consistency (from the episode records)", ""]
+    lines += _table(
+        ["run", "suite", "episodes", "chunks", "malformed", "truncated", "Phase regressions", "PLAN steps (median)"],
+        [
+            [c.run, c.suite, str(c.episodes), str(c.chunks), str(c.malformed), str(c.truncated)]
+            + [
+                f"{c.phase_regressions}/{c.phase_transitions}"
+                + (f" ({100 * c.regression_rate:.1f}%)" if c.regression_rate is not None else ""),
+                f"{c.plan_steps_median:g}" if c.plan_steps_median is not None else f"n/a ({c.unparsed_plans} unparsed)",
+            ]
+            for c in rows
+        ],
+    )
+    lines += ["", "THINK Gripper slot against the state measured at the chunk's step (chunks whose THINK parses):", ""]
+    lines += _table(
+        ["run", "suite", "measured", "chunks", "THINK agrees", "agreement %"],
+        [
+            [c.run, c.suite, g.measured, str(g.chunks), str(g.agreeing), f"{100 * g.rate:.1f}"]
+            for c in rows
+            for g in c.gripper
+        ],
+    )
+    return lines
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def _interval(row: SuccessRow) -> str:
+    return f"[{row.wilson_low:.1f}, {row.wilson_high:.1f}]"
