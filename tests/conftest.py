@@ -21,6 +21,8 @@ if _SHARED_ASSETS.is_dir():
 from datasets_for_tests import build_dataset  # noqa: E402
 
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy  # noqa: E402
+from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors  # noqa: E402
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone  # noqa: E402
 
 THIRD, WRIST = "observation.images.image", "observation.images.image2"
@@ -68,3 +70,31 @@ def stats() -> dict:
         "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
         "action": {"min": -torch.ones(7) * 0.5, "max": torch.ones(7) * 0.5},
     }
+
+
+@pytest.fixture(scope="session")
+def libero_policy(tiny_backbone, tmp_path_factory):
+    """A tiny policy saved with its processors, the way lerobot-train leaves a checkpoint (96x96 frames)."""
+    config = CoTinyVLAConfig(
+        backbone=str(tiny_backbone),
+        device="cpu",
+        push_to_hub=False,
+        input_features=policy_features(image_size=96),
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+        proprio_hidden_dim=32,
+        action_head_hidden_dim=32,
+        max_plan_tokens=8,
+        max_think_tokens=8,
+    )
+    stats = {
+        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+        "action": {"min": -torch.ones(7), "max": torch.ones(7)},
+    }
+    torch.manual_seed(0)
+    policy = CoTinyVLAPolicy(config).eval()
+    preprocessor, postprocessor = make_cotinyvla_pre_post_processors(config, stats)
+    folder = tmp_path_factory.mktemp("libero") / "checkpoint"
+    policy.save_pretrained(folder)
+    preprocessor.save_pretrained(folder)
+    postprocessor.save_pretrained(folder)
+    return policy, preprocessor, postprocessor, folder

@@ -53,3 +53,15 @@ def test_env_configs_use_the_papers_step_budgets(suite, budget):
     # rendered at the public LIBERO datasets' (and our demos') resolution, not LeRobot's 360x360
     assert (libero.observation_height, libero.observation_width) == (256, 256)
     assert config["eval"]["n_episodes"] == 50
+
+
+@pytest.mark.parametrize(("suite", "budget"), [("spatial", 220), ("object", 280), ("goal", 300), ("10", 520)])
+def test_libero_plus_configs_run_every_perturbed_task_once_on_the_papers_budget(suite, budget):
+    from lerobot.envs.configs import LiberoPlusEnv
+
+    config = yaml.safe_load((CONFIGS / "env" / f"libero_plus_{suite}.yaml").read_text())
+    env = config["env"]
+    assert env.pop("type") == "libero_plus"
+    libero_plus = LiberoPlusEnv(**env)
+    assert (libero_plus.task, libero_plus.episode_length, libero_plus.task_ids) == (f"libero_{suite}", budget, None)
+    assert config["eval"]["n_episodes"] == 1 and config["seed"] == 7

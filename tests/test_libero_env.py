@@ -11,52 +11,16 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
-import torch
-from conftest import policy_features
 
 from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, make_task_env, policy_observation, prepare_libero
 from lerobot_cotinyvla.eval.episode_records import read_records
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv, episode_seed
 from lerobot_cotinyvla.eval.report import build_report
-from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
 )
-
-
-@pytest.fixture(scope="module")
-def libero_policy(tiny_backbone, tmp_path_factory):
-    """A tiny policy saved with its processors, the way lerobot-train leaves a checkpoint."""
-    from lerobot.configs import FeatureType, PolicyFeature
-
-    from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
-
-    config = CoTinyVLAConfig(
-        backbone=str(tiny_backbone),
-        device="cpu",
-        push_to_hub=False,
-        input_features=policy_features(image_size=96),
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
-        proprio_hidden_dim=32,
-        action_head_hidden_dim=32,
-        max_plan_tokens=8,
-        max_think_tokens=8,
-    )
-    stats = {
-        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-        "action": {"min": -torch.ones(7), "max": torch.ones(7)},
-    }
-    torch.manual_seed(0)
-    policy = CoTinyVLAPolicy(config).eval()
-    preprocessor, postprocessor = make_cotinyvla_pre_post_processors(config, stats)
-    folder = tmp_path_factory.mktemp("libero") / "checkpoint"
-    policy.save_pretrained(folder)
-    preprocessor.save_pretrained(folder)
-    postprocessor.save_pretrained(folder)
-    return policy, preprocessor, postprocessor, folder
 
 
 def test_policy_returns_valid_actions_for_libero_observations(libero_policy):

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, read_records
 from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency, reasoning_consistency
+from lerobot_cotinyvla.eval.report_axes import AXES, AxisRow, PlusMargin, axis_rows, plus_baselines, plus_margins
 from lerobot_cotinyvla.eval.statistics import (
     difference_interval,
     load_published_results,
@@ -55,6 +56,8 @@ class Episode:
     task_id: int
     index: int  # position in the task's `successes`: the init state with --eval.batch_size=1
     success: bool
+    axis: str | None = None  # LIBERO-Plus: the task's perturbation axis and difficulty level (merged shards)
+    level: int | None = None
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,8 @@ def load_run(path: str | Path) -> EvalRun:
         if (suite, task_id) in seen:
             raise ValueError(f"{file}: per_task[{position}]: task {suite} {task_id} is listed twice")
         seen.add((suite, task_id))
-        episodes += [Episode(suite, task_id, index, success) for index, success in enumerate(successes)]
+        axis, level = _perturbation(task, f"{file}: per_task[{position}]")
+        episodes += [Episode(suite, task_id, index, success, axis, level) for index, success in enumerate(successes)]
     _check_aggregates(file, info, episodes)
     return EvalRun(str(path), file, tuple(episodes), _joined_records(file.parent / RECORDS_FOLDER, episodes))
 
@@ -151,6 +155,18 @@ def _task_fields(task: object, where: str) -> tuple[str, int, list[bool]]:
         wrong = next(s for s in successes if not isinstance(s, bool))
         raise ValueError(f"{where}.metrics.successes: expected true/false per episode, got {wrong!r}")
     return suite, task_id, successes
+
+
+def _perturbation(task: dict, where: str) -> tuple[str | None, int | None]:
+    perturbation = task.get("perturbation")
+    if perturbation is None:
+        return None, None
+    axis, level = (perturbation.get("axis"), perturbation.get("level")) if isinstance(perturbation, dict) else (0, 0)
+    if axis not in AXES or not (level is None or level in range(1, 6)):
+        raise ValueError(
+            f"{where}.perturbation: expected an axis of {AXES} and a level 1-5 or null, got {perturbation!r:.80}"
+        )
+    return axis, level
 
 
 def _check_aggregates(file: Path, info: dict, episodes: list[Episode]) -> None:
@@ -305,6 +321,8 @@ class Report:
     margins: list[Margin]
     paired: PairedComparison | None
     consistency: list[ReasoningConsistency]
+    axes: list[AxisRow]  # LIBERO-Plus runs only
+    plus_margins: list[PlusMargin]
 
 
 def build_report(
@@ -324,7 +342,13 @@ def build_report(
         comparison = paired_comparison(*pair)
     chosen = libero_baselines(baselines)
     rows = [row for run in runs for row in success_rows(run)]
-    return Report(runs, rows, chosen, margins(rows, chosen), comparison, consistency_rows(runs))
+    axes = [row for run in runs for row in axis_rows(run)]
+    # A LIBERO-Plus run is compared with the LIBERO-Plus tables, not with standard LIBERO's.
+    plus_runs = {row.run for row in axes}
+    standard = margins([r for r in rows if r.run not in plus_runs], chosen)
+    return Report(
+        runs, rows, chosen, standard, comparison, consistency_rows(runs), axes, plus_margins(axes, plus_baselines())
+    )
 
 
 def consistency_rows(runs: list[EvalRun]) -> list[ReasoningConsistency]:

@@ -19,9 +19,11 @@ from lerobot_cotinyvla.eval.report import (
     Report,
     SuccessRow,
 )
-from lerobot_cotinyvla.eval.report_plots import success_chart
+from lerobot_cotinyvla.eval.report_axes import AXES, TOTAL, AxisRow, PlusMargin, plus_baselines
+from lerobot_cotinyvla.eval.report_plots import axis_radar, level_chart, success_chart
 
 REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
+LIBERO_PLUS_FILES = ("axes_radar.png", "success_vs_level.png")
 
 
 def write_report(report: Report, out: str | Path) -> list[Path]:
@@ -35,6 +37,9 @@ def write_report(report: Report, out: str | Path) -> list[Path]:
         success_chart(report.rows, report.baselines),
     ]
     paths = [out / name for name in REPORT_FILES]
+    if report.axes:  # LIBERO-Plus: the paper's radar and success against difficulty level
+        contents += [axis_radar(report.axes, plus_baselines()), level_chart(report.axes)]
+        paths += [out / name for name in LIBERO_PLUS_FILES]
     for path, content in zip(paths, contents, strict=True):
         _replace_atomically(path, content)
     return paths
@@ -70,6 +75,8 @@ def report_json(report: Report) -> dict:
         "baselines": [asdict(b) for b in report.baselines],
         "margins": [asdict(m) for m in report.margins],
         "paired": asdict(report.paired) if report.paired else None,
+        "libero_plus_axes": [asdict(row) for row in report.axes],
+        "libero_plus_margins": [asdict(m) for m in report.plus_margins],
         "reasoning_consistency": [{**asdict(c), "regression_rate": c.regression_rate} for c in report.consistency],
     }
 
@@ -135,6 +142,8 @@ def report_markdown(report: Report) -> str:
             ],
         )
         lines += ["", "b: episodes the reference solved and the intervention failed; c: the reverse."]
+    if report.axes:
+        lines += _libero_plus_markdown(report.axes, report.plus_margins)
     if report.consistency:
         lines += _consistency_markdown(report.consistency)
     return "\n".join(lines) + "\n"
@@ -172,3 +181,50 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def _interval(row: SuccessRow) -> str:
     return f"[{row.wilson_low:.1f}, {row.wilson_high:.1f}]"
+
+
+def _libero_plus_markdown(rows: list[AxisRow], margins: list[PlusMargin]) -> list[str]:
+    """Per run and suite, the paper's LIBERO-Plus table with the run as its last row; then levels and margins."""
+    lines = ["", "## LIBERO-Plus: success per perturbation axis", ""]
+    baselines = plus_baselines()
+    for run, suite in dict.fromkeys((r.run, r.suite) for r in rows):
+        mine = {(r.axis, r.level): r for r in rows if r.run == run and r.suite == suite}
+        header = ["method", *AXES, TOTAL]
+        table = [
+            [b.name, *(f"{b.suites[suite]['axes'][a]:.1f}" for a in AXES), f"{b.suites[suite]['success_rate']:.1f}"]
+            for b in baselines
+            if suite in b.suites
+        ]
+        table.append(
+            [f"**{run}**"]
+            + [
+                f"**{mine[a, None].rate:.1f}** [{mine[a, None].wilson_low:.1f}, {mine[a, None].wilson_high:.1f}]"
+                if (a, None) in mine
+                else "n/a"
+                for a in (*AXES, TOTAL)
+            ]
+        )
+        lines += [f"### {run}: {suite}", ""] + _table(header, table)
+        levels = sorted({level for (_, level) in mine if level is not None})
+        lines += ["", "Success % (episodes) per difficulty level:", ""] + _table(
+            ["axis", *(f"level {level}" for level in levels)],
+            [
+                [axis]
+                + [
+                    f"{mine[axis, lv].rate:.1f} ({mine[axis, lv].episodes})" if (axis, lv) in mine else ""
+                    for lv in levels
+                ]
+                for axis in AXES
+                if (axis, None) in mine
+            ],
+        )
+        lines.append("")
+    lines += ["Margins of the totals (percentage points, unpooled normal 95% interval on the published counts):", ""]
+    lines += _table(
+        ["run", "suite", "baseline", "baseline %", "margin [95%]"],
+        [
+            [m.run, m.suite, m.baseline, f"{m.baseline_rate:.1f}", f"{m.margin:+.2f} [{m.low:+.2f}, {m.high:+.2f}]"]
+            for m in margins
+        ],
+    )
+    return lines

@@ -1,4 +1,5 @@
-"""The chart of `cotinyvla report`: each run's success per suite among the paper's LIBERO baselines.
+"""The charts of `cotinyvla report`: each run's success per suite among the paper's LIBERO baselines and, for
+LIBERO-Plus runs, a radar over the seven axes and success against difficulty level.
 
 Drawn with matplotlib's object API on the Agg canvas rather than `pyplot`, so that making a report neither needs
 a display nor changes the backend of a program that imports this.
@@ -7,6 +8,7 @@ a display nor changes the backend of a program that imports this.
 from __future__ import annotations
 
 import io
+import math
 from typing import TYPE_CHECKING, NamedTuple
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -14,6 +16,7 @@ from matplotlib.figure import Figure
 
 if TYPE_CHECKING:  # report imports this module; the types are only for reading
     from lerobot_cotinyvla.eval.report import Baseline, SuccessRow
+    from lerobot_cotinyvla.eval.report_axes import AxisRow, PlusBaseline
 
 RUN_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 BASELINE_COLOUR = "lightgray"
@@ -61,6 +64,59 @@ def success_chart(rows: list[SuccessRow], baselines: list[Baseline]) -> bytes:
         axes.set_xlabel("success %")
         axes.set_title(suite)
         axes.grid(axis="x", alpha=0.3)
+    return _png(figure)
+
+
+def _png(figure: Figure) -> bytes:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=120)
     return buffer.getvalue()
+
+
+def axis_radar(rows: list[AxisRow], baselines: list[PlusBaseline]) -> bytes:
+    """PNG: per suite, a radar of success % over the seven axes: each run, the paper's CoTinyVLA row and the
+    strongest other baseline of the suite (highest total)."""
+    from lerobot_cotinyvla.eval.report_axes import AXES
+
+    suites = list(dict.fromkeys(r.suite for r in rows))
+    angles = [2 * math.pi * i / len(AXES) for i in range(len(AXES))] + [0.0]
+    figure = Figure(figsize=(4.2 * len(suites), 4.4), layout="constrained")
+    FigureCanvasAgg(figure)
+    for index, suite in enumerate(suites, start=1):
+        axes = figure.add_subplot(1, len(suites), index, projection="polar")
+        lines = []
+        for run in dict.fromkeys(r.run for r in rows if r.suite == suite):
+            rates = {r.axis: r.rate for r in rows if r.run == run and r.suite == suite and r.level is None}
+            lines.append((run, [rates.get(a, 0.0) for a in AXES], RUN_COLOURS[len(lines) % len(RUN_COLOURS)], "-"))
+        published = [b for b in baselines if suite in b.suites]
+        paper = [b for b in published if b.name == "CoTinyVLA"]
+        others = sorted((b for b in published if b.name != "CoTinyVLA"), key=lambda b: b.suites[suite]["success_rate"])
+        for baseline, style in [*((b, "--") for b in paper), *((b, ":") for b in others[-1:])]:
+            lines.append((f"{baseline.name} (paper)", [baseline.suites[suite]["axes"][a] for a in AXES], "gray", style))
+        for label, values, colour, style in lines:
+            axes.plot(angles, [*values, values[0]], style, color=colour, label=label)
+        axes.set_xticks(angles[:-1], AXES, fontsize=7)
+        axes.set_ylim(0, 100)
+        axes.set_title(suite, fontsize=9)
+        axes.legend(fontsize=6, loc="lower left", bbox_to_anchor=(-0.1, -0.25))
+    return _png(figure)
+
+
+def level_chart(rows: list[AxisRow]) -> bytes:
+    """PNG: per run and suite, success % against difficulty level, one line per axis."""
+    panels = list(dict.fromkeys((r.run, r.suite) for r in rows))
+    figure = Figure(figsize=(4.2 * len(panels), 3.4), layout="constrained")
+    FigureCanvasAgg(figure)
+    for axes, (run, suite) in zip(figure.subplots(1, len(panels), squeeze=False)[0], panels, strict=True):
+        mine = [r for r in rows if r.run == run and r.suite == suite and r.level is not None]
+        for axis in dict.fromkeys(r.axis for r in mine):
+            points = sorted((r.level, r.rate) for r in mine if r.axis == axis)
+            axes.plot([p[0] for p in points], [p[1] for p in points], marker="o", label=axis)
+        axes.set_xticks(range(1, 6))
+        axes.set_ylim(0, 100)
+        axes.set_xlabel("difficulty level")
+        axes.set_ylabel("success %")
+        axes.set_title(f"{run}: {suite}", fontsize=8)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=6)
+    return _png(figure)
