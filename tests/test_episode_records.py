@@ -183,7 +183,9 @@ def test_a_bad_video_selection_is_an_error_naming_the_field(spec):
 def test_a_selected_episode_gets_a_video_at_the_control_rate_with_one_frame_per_step(tmp_path):
     recorder = EpisodeRecorder(tmp_path / "records", ThinkVideoSelection("first:1"), fps=20)
     rng = np.random.default_rng(0)
-    frames = [[rng.integers(0, 255, (64, 64, 3), dtype=np.uint8) for _ in range(2)] for _ in GAPS_0]
+    # Views of 16x16-pixel colour blocks (what the video codec keeps), different in every frame.
+    blocks = [[rng.integers(0, 255, (4, 4, 3), dtype=np.uint8) for _ in range(2)] for _ in GAPS_0]
+    frames = [[view.repeat(16, 0).repeat(16, 1) for view in views] for views in blocks]
     record = record_episode(recorder, 0, outcome(0, 0, True), EPISODE_0, GAPS_0, frames)
     recorder.close()
     with av.open(str(recorder.root / record["video"])) as container:
@@ -191,7 +193,9 @@ def test_a_selected_episode_gets_a_video_at_the_control_rate_with_one_frame_per_
         decoded = [frame.to_ndarray(format="rgb24") for frame in container.decode(stream)]
         assert stream.average_rate == 20
     assert len(decoded) == len(GAPS_0)
-    assert decoded[0].shape[1] == 128 and decoded[0].shape[0] > 64  # both views side by side, a caption beneath
-    caption = decoded[0][64:]
+    # Both 64-px views side by side, enlarged 4x to give the caption room, the caption beneath them.
+    assert decoded[0].shape[1] == 2 * 256 and decoded[0].shape[0] > 256
+    np.testing.assert_allclose(decoded[0][32:256:64, 32:256:64], blocks[0][0], atol=30)  # block centres
+    caption = decoded[-1][256:]
     assert (caption < 128).mean() > 0.01  # text drawn on the white panel
     assert json.loads((recorder.root / "episodes.jsonl").read_text())["video"] == record["video"]

@@ -153,7 +153,9 @@ def test_lerobot_eval_records_each_episode_on_init_state_k_at_batch_sizes_1_and_
         assert record["seed"] == records[3][key]["seed"] == episode_seed(7, "libero_spatial", 0, key[1])
         assert record["steps"] == 9 and len(record["chunks"]) == 2  # chunks at steps 0 and 8
         assert [c["step"] for c in record["chunks"]] == [0, 8]
-        assert all(c["gripper_measured"] == "OPEN" for c in record["chunks"])  # an untrained arm barely moves
+    # The two runs pair episode by episode, init states checked (one policy, greedy: the same outcomes).
+    paired = build_report([str(runs[1]), str(runs[3])], paired=(str(runs[1]), str(runs[3]))).paired
+    assert (paired.episodes, paired.b, paired.c) == (4, 0, 0)
     for out in runs.values():
         report = build_report([str(out)])  # joins every record to eval_info.json's success, or raises
         assert len(report.runs[0].records) == 4

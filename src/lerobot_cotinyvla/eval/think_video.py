@@ -8,6 +8,7 @@ at LIBERO's `render_fps` of 80 for a 20 Hz controller; these play at the control
 
 from __future__ import annotations
 
+import math
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 FONT_SIZE = 11
 LINE_HEIGHT = 14
-PANEL_LINES = 9
+MIN_VIEW_SIZE = 256  # pixels; smaller views are enlarged
 
 
 @dataclass(frozen=True)
@@ -45,19 +46,27 @@ class ThinkVideoSelection:
 
 def write_think_video(path: Path, frames: list[list[np.ndarray]], record: dict, fps: int) -> None:
     """``frames``: per step, the views' HxWx3 uint8 images (third-person first), upright; ``record``: the
-    episode's."""
+    episode's. Views smaller than MIN_VIEW_SIZE are enlarged (pixels repeated) so the caption has room."""
     from lerobot.utils.io_utils import write_video
 
     path.parent.mkdir(parents=True, exist_ok=True)
+    scale = max(1, math.ceil(MIN_VIEW_SIZE / frames[0][0].shape[0]))
+    width = len(frames[0]) * frames[0][0].shape[1] * scale
+    characters = int(width / (FONT_SIZE * 0.6))
     chunks = record["chunks"]
-    font = ImageFont.load_default(size=FONT_SIZE)
-    composed = []
+    captions = []
     current = -1
-    for step, views in enumerate(frames):
+    for step in range(len(frames)):
         while current + 1 < len(chunks) and chunks[current + 1]["step"] <= step:
             current += 1
-        chunk = chunks[current] if current >= 0 else None
-        composed.append(compose_frame(views, caption_lines(record, chunk, step), font))
+        lines = caption_lines(record, chunks[current] if current >= 0 else None, step)
+        captions.append([piece for line in lines for piece in textwrap.wrap(line, characters) or [""]])
+    panel_lines = max(len(caption) for caption in captions)  # one frame size for the whole video
+    font = ImageFont.load_default(size=FONT_SIZE)
+    composed = [
+        compose_frame([view.repeat(scale, 0).repeat(scale, 1) for view in views], caption, panel_lines, font)
+        for views, caption in zip(frames, captions, strict=True)
+    ]
     write_video(path, composed, fps)
 
 
@@ -80,15 +89,13 @@ def caption_lines(record: dict, chunk: dict | None, step: int) -> list[str]:
     return lines
 
 
-def compose_frame(views: list[np.ndarray], lines: list[str], font) -> np.ndarray:
-    """The views side by side, the caption beneath them."""
+def compose_frame(views: list[np.ndarray], caption: list[str], panel_lines: int, font) -> np.ndarray:
+    """The views side by side, the caption's lines beneath them."""
     height, width = views[0].shape[:2]
-    canvas = Image.new("RGB", (len(views) * width, height + PANEL_LINES * LINE_HEIGHT + 6), "white")
+    canvas = Image.new("RGB", (len(views) * width, height + panel_lines * LINE_HEIGHT + 6), "white")
     for index, view in enumerate(views):
         canvas.paste(Image.fromarray(view), (index * width, 0))
     draw = ImageDraw.Draw(canvas)
-    characters = max(20, int(len(views) * width / (FONT_SIZE * 0.6)))
-    wrapped = [piece for line in lines for piece in textwrap.wrap(line, characters) or [""]]
-    for index, line in enumerate(wrapped[:PANEL_LINES]):
+    for index, line in enumerate(caption):
         draw.text((4, height + 3 + index * LINE_HEIGHT), line, fill="black", font=font)
     return np.asarray(canvas)
