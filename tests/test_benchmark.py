@@ -4,6 +4,7 @@ import json
 
 from lerobot_cotinyvla.bench.closed_loop import bench_policy, closed_loop_benchmark
 from lerobot_cotinyvla.bench.report import write_report
+from lerobot_cotinyvla.policy.kernels.prepacked_linear import packing_supported
 
 
 def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, tmp_path):
@@ -39,6 +40,10 @@ def test_engine_and_straightforward_loop_give_identical_outputs(tiny_backbone, t
 def test_a_bfloat16_cpu_run_also_reports_ratios_at_equal_kernels(tiny_backbone, tmp_path):
     policy = bench_policy("tiny", "bfloat16", "cpu", str(tiny_backbone), image_size=64)
     loop = closed_loop_benchmark(policy, chunks=2)
+    if not packing_supported():  # no prepacked kernels on this CPU: nothing to equalise
+        assert set(loop["results"]) == {"straightforward", "engine", "engine_schema"}
+        assert "speedup_at_equal_kernels" not in loop
+        return
     assert set(loop["results"]) == {"straightforward", "straightforward_prepacked", "engine", "engine_schema"}
     assert set(loop["speedup_at_equal_kernels"]) == {"engine", "engine_schema"}
     # Prepacked kernels are bit-identical to stock ones: both straightforward runs decode the same THINKs.

@@ -270,3 +270,56 @@ def test_cli_reports_a_malformed_file_in_one_line_without_traceback(run, tmp_pat
         f"cotinyvla report: error: {run / 'eval_info.json'}: per_task: expected a non-empty list of tasks, got None"
     ]
     assert not (tmp_path / "out").exists()  # nothing written before every run is read
+
+
+def forward_profile_file(folder: Path) -> Path:
+    """A `cotinyvla bench --what profile` JSON: its forward_profile rows as forward_profile() writes them."""
+    rows = [
+        {"input": "8+8", "tokens": 900, "forward_ms": 276.0, "peak_gib": None},
+        {"input": "4+4", "tokens": 470, "forward_ms": 150.0, "peak_gib": None},
+    ]
+    path = folder / "profile.json"
+    path.write_text(json.dumps({"model": "full", "forward_profile": rows}))
+    return path
+
+
+def test_runs_of_input_configurations_are_placed_at_their_forward_time(tmp_path):
+    full = write_eval_info(tmp_path / "full", {("libero_spatial", 0): outcomes(9, 10)})
+    four = write_eval_info(tmp_path / "four", {("libero_spatial", 0): outcomes(6, 10)})
+    profile = forward_profile_file(tmp_path)
+    report = build_report(
+        [str(full), str(four)], forward_profile=str(profile), input_configs={str(full): "8+8", str(four): "4+4"}
+    )
+    assert [(p.input, p.forward_ms, p.tokens, p.successes, p.episodes) for p in report.speed] == [
+        ("8+8", 276.0, 900, 9, 10),
+        ("4+4", 150.0, 470, 6, 10),
+    ]
+    assert [report.speed[1].wilson_low, report.speed[1].wilson_high] == percents(*wilson_interval(6, 10))
+    written = write_report(report, tmp_path / "out")
+    assert written[-1].name == "accuracy_vs_forward_time.png" and written[-1].stat().st_size > 5000
+    assert "## Accuracy against forward time" in (tmp_path / "out" / "report.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("configs", "message"),
+    [
+        ({"elsewhere": "8+8"}, "elsewhere is not one of the RUNs ({run})"),
+        ({"{run}": "2+2"}, "{run}=2+2: the profile has 8+8, 4+4"),
+    ],
+)
+def test_an_input_configuration_the_runs_or_profile_lack_is_an_error(tmp_path, configs, message):
+    run = str(write_eval_info(tmp_path / "run", {("libero_spatial", 0): outcomes(9, 10)}))
+    configs = {name.format(run=run): config for name, config in configs.items()}
+    with pytest.raises(ValueError, match=re.escape(message.format(run=run))):
+        build_report([run], forward_profile=str(forward_profile_file(tmp_path)), input_configs=configs)
+
+
+def test_cli_takes_each_runs_input_configuration(tmp_path):
+    run = write_eval_info(tmp_path / "run", {("libero_spatial", 0): outcomes(9, 10)})
+    command = [COTINYVLA, "report", str(run), "--out", str(tmp_path / "out")]
+    profile = ["--forward-profile", str(forward_profile_file(tmp_path)), "--input-config", f"{run}=4+4"]
+    result = subprocess.run([*command, *profile], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "| 4+4 | 470 | 150.0 | 90.0 |" in result.stdout
+    result = subprocess.run([*command, "--input-config", f"{run}=4+4"], capture_output=True, text=True)
+    assert result.returncode == 2 and "--forward-profile and --input-config go together" in result.stderr

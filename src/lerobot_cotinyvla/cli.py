@@ -133,7 +133,19 @@ def _report(args: argparse.Namespace) -> None:
     from lerobot_cotinyvla.eval.report import build_report
     from lerobot_cotinyvla.eval.report_files import write_report
 
-    report = build_report(args.runs, paired=args.paired, baselines=args.baselines)
+    configs = {}
+    for item in args.input_config or []:
+        run, _, config = item.rpartition("=")
+        if not run:
+            raise ValueError(f"--input-config: expected RUN=CONFIG (e.g. outputs/eval/four_frames=4+4), got {item!r}")
+        configs[run] = config
+    report = build_report(
+        args.runs,
+        paired=args.paired,
+        baselines=args.baselines,
+        forward_profile=args.forward_profile,
+        input_configs=configs or None,
+    )
     paths = write_report(report, args.out)
     print(paths[0].read_text())  # report.md
     for path in paths:
@@ -253,6 +265,10 @@ def _add_commands(subcommands) -> None:
     )
     parser.add_argument(
         "--baselines", nargs="+", metavar="NAME", help="methods of the paper's LIBERO table (default: all)"
+    )
+    parser.add_argument("--forward-profile", help="cotinyvla bench --what profile JSON: forward time per input")
+    parser.add_argument(
+        "--input-config", nargs="+", metavar="RUN=CONFIG", help="each RUN's input configuration (8+8, 4+4, 8+0, ...)"
     )
     parser.set_defaults(run=_report)
 

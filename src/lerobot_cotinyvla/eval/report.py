@@ -34,6 +34,7 @@ from pathlib import Path
 from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, read_records
 from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency, reasoning_consistency
 from lerobot_cotinyvla.eval.report_axes import AXES, AxisRow, PlusMargin, axis_rows, plus_baselines, plus_margins
+from lerobot_cotinyvla.eval.report_speed import SpeedPoint, read_forward_profile, speed_points
 from lerobot_cotinyvla.eval.statistics import (
     difference_interval,
     load_published_results,
@@ -323,10 +324,16 @@ class Report:
     consistency: list[ReasoningConsistency]
     axes: list[AxisRow]  # LIBERO-Plus runs only
     plus_margins: list[PlusMargin]
+    speed: list[SpeedPoint]  # runs placed at their input configuration's forward time
 
 
 def build_report(
-    run_paths: list[str], *, paired: tuple[str, str] | None = None, baselines: list[str] | None = None
+    run_paths: list[str],
+    *,
+    paired: tuple[str, str] | None = None,
+    baselines: list[str] | None = None,
+    forward_profile: str | None = None,
+    input_configs: dict[str, str] | None = None,
 ) -> Report:
     """Every run loaded and checked, and every number computed, before anything is written."""
     runs = [load_run(path) for path in run_paths]
@@ -346,8 +353,22 @@ def build_report(
     # A LIBERO-Plus run is compared with the LIBERO-Plus tables, not with standard LIBERO's.
     plus_runs = {row.run for row in axes}
     standard = margins([r for r in rows if r.run not in plus_runs], chosen)
+    speed = []
+    if forward_profile or input_configs:
+        if not (forward_profile and input_configs):
+            raise ValueError("--forward-profile and --input-config go together: the profile and each run's input")
+        overall = {r.run: r for r in rows if r.suite == ALL}
+        speed = speed_points(overall, read_forward_profile(forward_profile), input_configs)
     return Report(
-        runs, rows, chosen, standard, comparison, consistency_rows(runs), axes, plus_margins(axes, plus_baselines())
+        runs,
+        rows,
+        chosen,
+        standard,
+        comparison,
+        consistency_rows(runs),
+        axes,
+        plus_margins(axes, plus_baselines()),
+        speed,
     )
 
 

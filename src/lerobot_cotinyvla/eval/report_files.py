@@ -20,10 +20,11 @@ from lerobot_cotinyvla.eval.report import (
     SuccessRow,
 )
 from lerobot_cotinyvla.eval.report_axes import AXES, TOTAL, AxisRow, PlusMargin, plus_baselines
-from lerobot_cotinyvla.eval.report_plots import axis_radar, level_chart, success_chart
+from lerobot_cotinyvla.eval.report_plots import axis_radar, level_chart, speed_chart, success_chart
 
 REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
 LIBERO_PLUS_FILES = ("axes_radar.png", "success_vs_level.png")
+SPEED_FILE = "accuracy_vs_forward_time.png"
 
 
 def write_report(report: Report, out: str | Path) -> list[Path]:
@@ -40,6 +41,9 @@ def write_report(report: Report, out: str | Path) -> list[Path]:
     if report.axes:  # LIBERO-Plus: the paper's radar and success against difficulty level
         contents += [axis_radar(report.axes, plus_baselines()), level_chart(report.axes)]
         paths += [out / name for name in LIBERO_PLUS_FILES]
+    if report.speed:
+        contents.append(speed_chart(report.speed))
+        paths.append(out / SPEED_FILE)
     for path, content in zip(paths, contents, strict=True):
         _replace_atomically(path, content)
     return paths
@@ -77,6 +81,7 @@ def report_json(report: Report) -> dict:
         "paired": asdict(report.paired) if report.paired else None,
         "libero_plus_axes": [asdict(row) for row in report.axes],
         "libero_plus_margins": [asdict(m) for m in report.plus_margins],
+        "accuracy_vs_forward_time": [asdict(p) for p in report.speed],
         "reasoning_consistency": [{**asdict(c), "regression_rate": c.regression_rate} for c in report.consistency],
     }
 
@@ -144,6 +149,21 @@ def report_markdown(report: Report) -> str:
         lines += ["", "b: episodes the reference solved and the intervention failed; c: the reverse."]
     if report.axes:
         lines += _libero_plus_markdown(report.axes, report.plus_margins)
+    if report.speed:
+        lines += ["", "## Accuracy against forward time", ""] + _table(
+            ["run", "input (third+wrist frames)", "tokens", "forward ms", "success %", "Wilson 95%"],
+            [
+                [
+                    p.run,
+                    p.input,
+                    str(p.tokens),
+                    f"{p.forward_ms:.1f}",
+                    f"{p.rate:.1f}",
+                    f"[{p.wilson_low:.1f}, {p.wilson_high:.1f}]",
+                ]
+                for p in report.speed
+            ],
+        )
     if report.consistency:
         lines += _consistency_markdown(report.consistency)
     return "\n".join(lines) + "\n"

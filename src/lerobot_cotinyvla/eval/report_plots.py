@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:  # report imports this module; the types are only for reading
     from lerobot_cotinyvla.eval.report import Baseline, SuccessRow
     from lerobot_cotinyvla.eval.report_axes import AxisRow, PlusBaseline
+    from lerobot_cotinyvla.eval.report_speed import SpeedPoint
 
 RUN_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 BASELINE_COLOUR = "lightgray"
@@ -119,4 +120,22 @@ def level_chart(rows: list[AxisRow]) -> bytes:
         axes.set_title(f"{run}: {suite}", fontsize=8)
         axes.grid(alpha=0.3)
         axes.legend(fontsize=6)
+    return _png(figure)
+
+
+def speed_chart(points: list[SpeedPoint]) -> bytes:
+    """PNG: each run's success (Wilson 95% bars) against its input configuration's forward-pass time."""
+    figure = Figure(figsize=(5.5, 4), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots()
+    for index, point in enumerate(points):
+        error = [[point.rate - point.wilson_low], [point.wilson_high - point.rate]]
+        colour = RUN_COLOURS[index % len(RUN_COLOURS)]
+        axes.errorbar(point.forward_ms, point.rate, yerr=error, fmt="o", color=colour, capsize=3)
+        label = f"{point.input} ({point.run})"
+        axes.annotate(label, (point.forward_ms, point.rate), fontsize=7, xytext=(4, 4), textcoords="offset points")
+    axes.set_xlabel("forward pass (ms)")
+    axes.set_ylabel("success %")
+    axes.set_ylim(0, 100)
+    axes.grid(alpha=0.3)
     return _png(figure)
