@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
-import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 
+from lerobot_cotinyvla.eval.report import eval_info_file
+from lerobot_cotinyvla.eval.report_files import replace_atomically
 from lerobot_cotinyvla.eval.statistics import load_published_results
 
 METADATA_FILE = "task_classification.json"
@@ -128,8 +128,6 @@ def merge_shards(shard_runs: list[str | Path], out: str | Path, metadata: dict[s
     Every task of every suite the shards touch must be there exactly once. Nothing is written unless the merge
     is whole; an existing merged file is never replaced.
     """
-    from lerobot_cotinyvla.eval.report import eval_info_file
-
     target = Path(out) / "eval_info.json"
     if target.exists():
         raise FileExistsError(f"{target} exists; choose another --out")
@@ -162,12 +160,7 @@ def merge_shards(shard_runs: list[str | Path], out: str | Path, metadata: dict[s
         )
     info = {"per_task": per_task, **_aggregates(per_task), "merged_from": [str(s) for s in shard_runs]}
     target.parent.mkdir(parents=True, exist_ok=True)
-    staging = target.with_name(f".eval_info.{secrets.token_hex(4)}.tmp")
-    try:
-        staging.write_text(json.dumps(info, indent=2) + "\n")
-        os.replace(staging, target)
-    finally:
-        staging.unlink(missing_ok=True)
+    replace_atomically(target, (json.dumps(info, indent=2) + "\n").encode())
     return target
 
 

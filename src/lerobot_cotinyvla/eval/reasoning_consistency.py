@@ -12,7 +12,7 @@
 from __future__ import annotations
 
 import statistics
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from lerobot_cotinyvla.reasoning import GripperState
 
@@ -37,12 +37,12 @@ class ReasoningConsistency:
     malformed: int
     truncated: int
     parsed: int
-    gripper: list[GripperAgreement] = field(default_factory=list)
-    phase_transitions: int = 0
-    phase_regressions: int = 0
-    plans: int = 0
-    unparsed_plans: int = 0
-    plan_steps_median: float | None = None
+    gripper: list[GripperAgreement]
+    phase_transitions: int
+    phase_regressions: int
+    plans: int
+    unparsed_plans: int
+    plan_steps_median: float | None
 
     @property
     def regression_rate(self) -> float | None:

@@ -45,11 +45,11 @@ def write_report(report: Report, out: str | Path) -> list[Path]:
         contents.append(speed_chart(report.speed))
         paths.append(out / SPEED_FILE)
     for path, content in zip(paths, contents, strict=True):
-        _replace_atomically(path, content)
+        replace_atomically(path, content)
     return paths
 
 
-def _replace_atomically(path: Path, content: bytes) -> None:
+def replace_atomically(path: Path, content: bytes) -> None:
     """Written beside ``path`` and renamed over it, so a reader sees the old file or the new one, never half."""
     staging = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
     try:
