@@ -137,3 +137,58 @@ def test_bfloat16_training_keeps_float32_weights_that_every_step_moves(tmp_path,
     assert {after[name].dtype for name in backbone} == {torch.float32}
     changed = sum(int((after[name] != before[name]).sum()) for name in backbone)
     assert changed / sum(after[name].numel() for name in backbone) > 0.95  # bf16 storage moved ~15-30%
+
+
+def train_args(tiny_backbone: Path, dataset_root: Path, output_dir: Path) -> list[str]:
+    return [
+        "--policy.type=cotinyvla",
+        f"--policy.backbone={tiny_backbone}",
+        "--policy.device=cpu",
+        "--policy.image_size=64",
+        "--policy.proprio_hidden_dim=32",
+        "--policy.action_head_hidden_dim=32",
+        "--steps=8",
+        "--save_freq=4",
+        "--seed=3",
+        f"--output_dir={output_dir}",
+        *common(dataset_root),
+    ]
+
+
+def killed_after_step(args: list[str], step: int, cwd: Path) -> None:
+    """Run lerobot-train and SIGKILL it as soon as it logs `step` (no clean shutdown, no final save)."""
+    env = dict(os.environ, HF_HUB_OFFLINE="1")
+    process = subprocess.Popen(
+        [LEROBOT_TRAIN, *args], cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    lines = []
+    for line in process.stdout:
+        lines.append(line)
+        if re.search(rf"step:{step} ", line):
+            process.kill()
+            break
+    process.wait(timeout=60)
+    assert process.returncode == -9, "".join(lines)[-4000:]
+
+
+def test_resume_after_sigkill_reaches_the_parameters_of_an_uninterrupted_run(tmp_path, tiny_backbone, dataset_root):
+    from safetensors.torch import load_file
+
+    run(train_args(tiny_backbone, dataset_root, tmp_path / "straight"), cwd=tmp_path)
+    interrupted = train_args(tiny_backbone, dataset_root, tmp_path / "killed")
+    killed_after_step(interrupted, step=6, cwd=tmp_path)
+    checkpoints = tmp_path / "killed" / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir() if p.name != "last") == ["000004"]  # killed mid-run
+    config = checkpoints / "last" / "pretrained_model" / "train_config.json"
+    output = run([f"--config_path={config}", "--resume=true"], cwd=tmp_path)
+    assert [int(s) for s in re.findall(r"step:(\d+) ", output)] == [5, 6, 7, 8]
+
+    straight, resumed = (
+        load_file(tmp_path / run_name / "checkpoints" / "000008" / "pretrained_model" / "model.safetensors")
+        for run_name in ("straight", "killed")
+    )
+    assert straight.keys() == resumed.keys()
+    # Same seed, CPU, same data order (LeRobot's sampler resumes at the step), the optimizer, scheduler
+    # and RNG states and the paraphrase draws restored: the same arithmetic, so the same bits.
+    differing = [name for name in straight if not torch.equal(straight[name], resumed[name])]
+    assert differing == []
