@@ -192,3 +192,63 @@ def test_resume_after_sigkill_reaches_the_parameters_of_an_uninterrupted_run(tmp
     # and RNG states and the paraphrase draws restored: the same arithmetic, so the same bits.
     differing = [name for name in straight if not torch.equal(straight[name], resumed[name])]
     assert differing == []
+
+
+def test_lora_trains_adapters_and_heads_and_its_checkpoint_reloads(trained, dataset_root, tmp_path):
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+    from peft import PeftModel
+    from safetensors.torch import load_file
+
+    from lerobot_cotinyvla.policy.modeling_cotinyvla import FULLY_TRAINED_UNDER_PEFT
+
+    work, _ = trained
+    base = work / "run" / "checkpoints" / "last" / "pretrained_model"
+    output = run(
+        [
+            f"--policy.path={base}",
+            "--peft.method_type=LORA",  # CoTinyVLA's default target modules: none named here
+            "--peft.r=4",
+            "--steps=3",
+            "--save_freq=3",
+            f"--output_dir={tmp_path / 'lora'}",
+            *common(dataset_root),
+        ],
+        cwd=tmp_path,
+    )
+    learnable, total = (
+        int(re.search(rf"{key}=(\d+)", output)[1]) for key in ("num_learnable_params", "num_total_params")
+    )
+    assert learnable < 0.2 * total, (learnable, total)
+
+    adapter = tmp_path / "lora" / "checkpoints" / "000003" / "pretrained_model"
+    saved = load_file(adapter / "adapter_model.safetensors")
+    lora = {k: v for k, v in saved.items() if "lora_" in k}
+    heads = {k: v for k, v in saved.items() if "lora_" not in k}
+    assert any(".self_attn.q_proj." in k for k in lora) and any(".linear_attn.in_proj_qkv." in k for k in lora)
+    assert not any(".visual." in k for k in lora)  # the vision encoder has no adapters
+    assert {k.split(".")[3] for k in heads} == set(FULLY_TRAINED_UNDER_PEFT)  # and nothing else is saved
+    assert any(bool(v.abs().sum() > 0) for k, v in lora.items() if "lora_B" in k)  # B starts at zero: moved
+
+    base_weights = load_file(base / "model.safetensors")
+    moved = {
+        k.split(".")[3]
+        for k, v in heads.items()
+        if not torch.equal(v, base_weights[k.removeprefix("base_model.model.")])
+    }
+    assert moved == set(FULLY_TRAINED_UNDER_PEFT)  # each trained in full
+
+    config = PreTrainedConfig.from_pretrained(adapter)
+    config.pretrained_path = adapter
+    reloaded = make_policy(config, ds_meta=LeRobotDatasetMetadata("local/cotinyvla_test", root=dataset_root))
+    assert isinstance(reloaded, PeftModel)
+    state = reloaded.state_dict()
+    for key, value in saved.items():
+        name = key.replace(".lora_A.weight", ".lora_A.default.weight").replace(
+            ".lora_B.weight", ".lora_B.default.weight"
+        )
+        if "lora_" not in key:
+            head, _, rest = name.removeprefix("base_model.model.model.").partition(".")
+            name = f"base_model.model.model.{head}.modules_to_save.default.{rest}"
+        torch.testing.assert_close(state[name], value, rtol=0, atol=0)

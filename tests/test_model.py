@@ -26,7 +26,7 @@ def test_forward_and_backward_reach_backbone_and_heads(make_config, stats):
     assert info["reasoning_tokens"] > 0
     assert policy.model.backbone.model.visual.patch_embed.proj.weight.grad.abs().sum() > 0
     assert policy.model.proprio_projector[0].weight.grad.abs().sum() > 0
-    assert policy.model.reasoning_embeddings.grad.abs().sum() > 0
+    assert policy.model.reasoning_rows.embeddings.grad.abs().sum() > 0
     expected = policy.config.action_loss_weight * info["action_l1"] + 0.1 * info["reasoning_ce"]
     assert loss.item() == pytest.approx(expected, rel=1e-5)
 
@@ -233,7 +233,7 @@ def test_optimizer_groups_use_the_papers_two_learning_rates(make_config, stats):
     policy, _, _ = build(make_config, stats)
     optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
     rate_of = {id(p): group["lr"] for group in optimizer.param_groups for p in group["params"]}
-    assert rate_of[id(policy.model.reasoning_embeddings)] == 1e-4
+    assert rate_of[id(policy.model.reasoning_rows.embeddings)] == 1e-4
     assert rate_of[id(policy.model.action_head[0].weight)] == 1e-4
     assert rate_of[id(policy.model.backbone.get_input_embeddings().weight)] == 2e-5
     trainable = [p for p in policy.parameters() if p.requires_grad]
@@ -247,7 +247,7 @@ def test_weight_decay_skips_biases_norms_and_embeddings(make_config, stats):
     model = policy.model
     text = model.backbone.model.language_model
     for undecayed in (
-        model.reasoning_embeddings,
+        model.reasoning_rows.embeddings,
         text.embed_tokens.weight,  # tied to the output layer
         text.norm.weight,
         text.layers[0].input_layernorm.weight,
@@ -329,5 +329,46 @@ def test_bfloat16_training_keeps_float32_masters_that_every_step_moves(make_conf
 
 def test_a_policy_built_for_inference_stores_its_weights_in_bfloat16(make_config, stats):
     policy, pre, _ = build(make_config, stats, dtype="bfloat16")
-    assert policy.model.backbone.dtype == torch.bfloat16 and policy.model.reasoning_embeddings.dtype == torch.bfloat16
+    assert (
+        policy.model.backbone.dtype == torch.bfloat16 and policy.model.reasoning_rows.embeddings.dtype == torch.bfloat16
+    )
     assert policy.predict_action_chunk(pre(env_observation())).shape == (1, 8, 7)
+
+
+def test_lora_adapters_train_at_the_head_rate_and_the_base_stays_out_of_the_optimizer(make_config, stats):
+    policy, _, _ = build(make_config, stats)
+    policy.config.pretrained_path = "a-cotinyvla-checkpoint"  # LeRobot's PEFT fine-tunes a checkpoint
+    peft_policy = policy.wrap_with_peft(peft_cli_overrides={"method_type": "LORA", "r": 4})
+    optimizer = policy.config.get_optimizer_preset().build(peft_policy.get_optim_params())
+    rate_of = {id(p): group["lr"] for group in optimizer.param_groups for p in group["params"]}
+    trainable = {name: p for name, p in peft_policy.named_parameters() if p.requires_grad}
+    assert {id(p) for p in trainable.values()} == set(rate_of)
+    lora = [name for name in trainable if "lora_" in name]
+    assert lora and all(rate_of[id(trainable[name])] == 1e-4 for name in lora)
+    assert all(".modules_to_save." in name for name in trainable if "lora_" not in name)  # heads, in full
+    assert policy.model.backbone.get_input_embeddings().weight.requires_grad is False
+
+
+def test_attention_implementation_is_a_field_with_the_same_results(make_config, stats):
+    ours, pre, _ = build(make_config, stats)
+    sdpa, _, _ = build(make_config, stats, attn_implementation="sdpa")
+    assert sdpa.model.backbone.config.text_config._attn_implementation == "sdpa"
+    assert ours.model.backbone.config.text_config._attn_implementation == "cotinyvla_short_query"
+    sdpa.load_state_dict(ours.state_dict())
+    observation = pre(env_observation())
+    chunk = ours.predict_action_chunk(observation)
+    torch.testing.assert_close(sdpa.predict_action_chunk(observation), chunk, rtol=1e-4, atol=1e-4)
+    assert [r.think for r in sdpa.chunk_records[0]] == [r.think for r in ours.chunk_records[0]]
+    with pytest.raises(ValueError, match="attn_implementation: expected one of"):
+        make_config(attn_implementation="flash")
+
+
+def test_flash_attention_without_its_package_names_the_field(make_config, stats):
+    try:
+        import flash_attn  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("flash-attn is installed here")
+    with pytest.raises(ValueError, match="attn_implementation='flash_attention_2' is not available"):
+        build(make_config, stats, attn_implementation="flash_attention_2")

@@ -129,7 +129,7 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4, compile_back
         engine_config.compile_generation, engine_config.compile_backend = True, compile_backend
         engines["engine_schema_compiled"] = ClosedLoopEngine(policy.model, engine_config)
     own_engine = policy.engine
-    cuda = policy.model.reasoning_embeddings.device.type == "cuda"
+    cuda = policy.model.device.type == "cuda"
 
     def engine_action(engine: ClosedLoopEngine):
         def act(batch: dict) -> torch.Tensor:

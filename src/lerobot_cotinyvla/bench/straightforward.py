@@ -57,7 +57,7 @@ class StraightforwardLoop:
         return generated, cache, position, passes
 
     def one_token(self, token: int, cache, position: int):
-        device = self.model.reasoning_embeddings.device
+        device = self.model.device
         inputs = StreamInputs(torch.tensor([[token]], device=device), None, None, None, None)
         positions = torch.full((3, 1, 1), position, device=device)
         hidden, cache = self.model.hidden_states(inputs, position_ids=positions, past_key_values=cache, use_cache=True)

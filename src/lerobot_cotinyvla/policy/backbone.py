@@ -14,6 +14,7 @@ import torch
 from transformers import AutoConfig, AutoProcessor, ProcessorMixin
 from transformers.models.qwen3_5 import Qwen3_5Config, Qwen3_5ForConditionalGeneration
 
+from lerobot_cotinyvla.policy.kernels.short_query_attention import use_short_query_attention
 from lerobot_cotinyvla.reasoning import REASONING_SPECIAL_TOKENS
 
 QWEN3_5_MODEL_TYPE = "qwen3_5"
@@ -151,3 +152,17 @@ def save_backbone_files(model: Qwen3_5ForConditionalGeneration, processor: Proce
     folder.mkdir(parents=True, exist_ok=True)
     model.config.save_pretrained(folder)
     processor.save_pretrained(folder)
+
+
+def set_attention_implementation(model: Qwen3_5ForConditionalGeneration, name: str) -> None:
+    """Apply `CoTinyVLAConfig.attn_implementation`; an implementation this machine lacks names the field."""
+    if name == "short_query":
+        use_short_query_attention(model)
+        return
+    try:
+        model.set_attn_implementation(name)
+    except (ImportError, ValueError) as e:
+        raise ValueError(
+            f"attn_implementation={name!r} is not available here ({e}); "
+            "--policy.attn_implementation=short_query or sdpa runs anywhere"
+        ) from e

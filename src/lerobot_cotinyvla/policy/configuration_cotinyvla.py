@@ -14,6 +14,7 @@ from lerobot_cotinyvla.policy.scheduler import WarmupRatioSchedulerConfig
 VIEW_CHOICES = ("both", "third", "wrist")
 DTYPE_CHOICES = ("float32", "bfloat16")
 ACTION_HEAD_OUTPUTS = ("linear", "tanh")
+ATTENTION_IMPLEMENTATIONS = ("short_query", "sdpa", "flash_attention_2")
 
 
 @PreTrainedConfig.register_subclass("cotinyvla")
@@ -41,6 +42,11 @@ class CoTinyVLAConfig(PreTrainedConfig):
             autocast (lerobot-train's Accelerate mixed precision follows it); inference (lerobot-eval)
             stores the weights in dtype.
         gradient_checkpointing, freeze_vision_encoder: memory and speed knobs for real training.
+        attn_implementation: "short_query" (default) gives the language model our CPU kernel for
+            inference calls with few queries (`kernels/short_query_attention.py`) and SDPA for every
+            other call (training, long prefills, GPUs), the vision encoder SDPA; "sdpa" is SDPA
+            everywhere; "flash_attention_2", what the paper trains with, needs a CUDA GPU and the
+            flash-attn package.
 
     Ablation switches (one config file per row of the paper's ablation table in `configs/policy/`):
         views: "both", "third" (third-person only) or "wrist" (wrist only).
@@ -102,6 +108,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     dtype: str = "float32"
     gradient_checkpointing: bool = False
     freeze_vision_encoder: bool = False
+    attn_implementation: str = "short_query"
 
     # Observation stream.
     third_person_camera: str = "observation.images.image"
@@ -159,6 +166,10 @@ class CoTinyVLAConfig(PreTrainedConfig):
             raise ValueError(f"views: expected one of {VIEW_CHOICES}, got {self.views!r}")
         if self.dtype not in DTYPE_CHOICES:
             raise ValueError(f"dtype: expected one of {DTYPE_CHOICES}, got {self.dtype!r}")
+        if self.attn_implementation not in ATTENTION_IMPLEMENTATIONS:
+            raise ValueError(
+                f"attn_implementation: expected one of {ATTENTION_IMPLEMENTATIONS}, got {self.attn_implementation!r}"
+            )
         if self.action_head_output not in ACTION_HEAD_OUTPUTS:
             raise ValueError(
                 f"action_head_output: expected one of {ACTION_HEAD_OUTPUTS}, got {self.action_head_output!r}"

@@ -32,9 +32,17 @@ NO_WEIGHT_DECAY_NAMES = [
     r"rmsnorm",
     r"(?:^|\.)norm(?:$|\.)",
     r"_norm(?:$|\.)",
-    r"reasoning_(?:embeddings|output)",
+    r"reasoning_rows",
     r"a_log",  # names are matched lowercased
 ]
+# `--peft.method_type=LORA` defaults: adapters on every projection of the language model (full and
+# Gated DeltaNet attention, MLP); the vision encoder stays frozen; the heads and reasoning rows, new to
+# CoTinyVLA, train in full and are saved beside the adapter.
+LORA_TARGET_MODULES = (
+    r"model\.backbone\.model\.language_model\.layers\.\d+\."
+    r"(self_attn\.[qkvo]_proj|linear_attn\.(in_proj_qkv|in_proj_z|out_proj)|mlp\.(gate|up|down)_proj)"
+)
+FULLY_TRAINED_UNDER_PEFT = ["proprio_projector", "action_head", "reasoning_rows"]
 logger = logging.getLogger(__name__)
 
 
@@ -65,13 +73,15 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
         self.engine = ClosedLoopEngine(self.model, config)
 
     def get_optim_params(self) -> list[dict]:
-        """The paper's two learning rates, each with and without weight decay.
+        """The paper's two learning rates, each with and without weight decay; LoRA adapters, new
+        weights like the heads, get the head rate (1e-4, in the range LoRA is usually trained at).
 
         As transformers' Trainer does, biases and norms get no weight decay; nor do embeddings (the
         backbone's, tied to its output layer, and the reasoning rows) or Gated DeltaNet's log decay
         rates `A_log`: decaying them pulls toward zero values that are not weights of a product.
         """
         heads = {id(p) for p in self.model.head_parameters()}
+        heads |= {id(p) for name, p in self.model.named_parameters() if "lora_" in name}  # new weights too
         decayed = set(get_parameter_names(self.model, [nn.LayerNorm, nn.Embedding], NO_WEIGHT_DECAY_NAMES))
         no_decay = {id(p) for name, p in self.model.named_parameters(remove_duplicate=False) if name not in decayed}
         groups = []
@@ -80,6 +90,10 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             groups.append({"params": [p for p in params if id(p) not in no_decay], "lr": lr})
             groups.append({"params": [p for p in params if id(p) in no_decay], "lr": lr, "weight_decay": 0.0})
         return groups
+
+    def _get_default_peft_targets(self) -> dict:
+        """LeRobot's `--peft.*` defaults for CoTinyVLA (`LORA_TARGET_MODULES`, `FULLY_TRAINED_UNDER_PEFT`)."""
+        return {"target_modules": LORA_TARGET_MODULES, "modules_to_save": list(FULLY_TRAINED_UNDER_PEFT)}
 
     def update(self) -> None:
         """Called by lerobot-train after every optimizer step: the step the paraphrase draws depend on."""
@@ -179,6 +193,11 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
                 / BACKBONE_FOLDER
             )
         if not (backbone_dir / "config.json").is_file():
+            if (backbone_dir.parent / "adapter_config.json").is_file():
+                raise FileNotFoundError(
+                    f"{pretrained_name_or_path} is a PEFT adapter of a CoTinyVLA checkpoint, not the checkpoint: "
+                    "load it with lerobot.policies.factory.make_policy (lerobot-eval --policy.path does)"
+                )
             raise FileNotFoundError(
                 f"{pretrained_name_or_path} has no {BACKBONE_FOLDER}/config.json: not a CoTinyVLA checkpoint"
             )

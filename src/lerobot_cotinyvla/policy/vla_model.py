@@ -9,17 +9,21 @@ import torch
 from torch import nn
 from transformers.cache_utils import Cache
 
-from lerobot_cotinyvla.policy.backbone import build_backbone
+from lerobot_cotinyvla.policy.backbone import build_backbone, set_attention_implementation
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.kernels.hybrid_cache import enable_multi_token_continuation
 from lerobot_cotinyvla.policy.kernels.prepacked_linear import enable_prepacked_linears
-from lerobot_cotinyvla.policy.kernels.short_query_attention import use_short_query_attention
 from lerobot_cotinyvla.policy.prompt_layout import PromptLayout
 from lerobot_cotinyvla.reasoning import REASONING_SPECIAL_TOKENS
 
 
 def two_layer_mlp(in_dim: int, hidden_dim: int, out_dim: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(in_dim, hidden_dim), nn.SiLU(), nn.Linear(hidden_dim, out_dim))
+
+
+def parameter_dtype(module: nn.Module) -> torch.dtype:
+    """The dtype of a head's weights (indexing would fail once PEFT wraps the head to train it in full)."""
+    return next(module.parameters()).dtype
 
 
 @dataclass
@@ -33,13 +37,41 @@ class StreamInputs:
     state: torch.Tensor | None  # (B, state_dim) normalised proprio, placed at the <|proprio|> token
 
 
+class ReasoningTokenRows(nn.Module):
+    """Embedding rows of the reasoning tokens, and their output rows when the backbone is untied.
+
+    A module of their own (not rows of the backbone's embedding matrix) so that the optimizer can give
+    them the head learning rate (AdamW cannot give single rows of one tensor another rate) and PEFT
+    can train and save them in full beside a LoRA adapter (`modules_to_save` names modules).
+    """
+
+    def __init__(self, init: torch.Tensor, tied: bool):
+        super().__init__()
+        self.embeddings = nn.Parameter(init)
+        self.output = None if tied else nn.Parameter(init.detach().clone())
+
+    @property
+    def output_rows(self) -> torch.Tensor:
+        return self.embeddings if self.output is None else self.output
+
+
+def rename_flat_reasoning_rows(state_dict: dict, prefix: str, *args) -> None:
+    """Load-state-dict pre-hook: checkpoints before `ReasoningTokenRows` stored the rows as
+    `reasoning_embeddings` / `reasoning_output` parameters of the model."""
+    for old, new in (
+        ("reasoning_embeddings", "reasoning_rows.embeddings"),
+        ("reasoning_output", "reasoning_rows.output"),
+    ):
+        if prefix + old in state_dict:
+            state_dict[prefix + new] = state_dict.pop(prefix + old)
+
+
 class CoTinyVLAModel(nn.Module):
     """Holds the modules and computes hidden states, reasoning logits and action chunks.
 
-    The reasoning tokens (PLAN/THINK delimiters, proprio, action query) get their own embedding rows,
-    outside the backbone's embedding matrix, so that the optimizer can give them the head learning rate
-    (AdamW cannot give single rows of one tensor another rate). Their output logits use the same rows
-    when the backbone ties its embeddings, separate rows otherwise.
+    The reasoning tokens (PLAN/THINK delimiters, proprio, action query) get their own rows
+    (`ReasoningTokenRows`), outside the backbone's embedding matrix. Their output logits use the same
+    rows when the backbone ties its embeddings, separate rows otherwise.
     """
 
     def __init__(self, config: CoTinyVLAConfig, backbone_dir: Path | None = None, master_weights: bool = False):
@@ -63,7 +95,7 @@ class CoTinyVLAModel(nn.Module):
                 dtype=dtype,
             )
         enable_multi_token_continuation(self.backbone)
-        use_short_query_attention(self.backbone)
+        set_attention_implementation(self.backbone, config.attn_implementation)
         text_config = self.backbone.config.text_config
         hidden = text_config.hidden_size
         tokenizer = self.processor.tokenizer
@@ -75,9 +107,9 @@ class CoTinyVLAModel(nn.Module):
         self.register_buffer("reasoning_token_ids", reasoning_ids, persistent=False)
         base = self.backbone.get_input_embeddings().weight.detach()
         init = base[: len(tokenizer) - len(reasoning_ids)].float().mean(0, keepdim=True)
-        self.reasoning_embeddings = nn.Parameter(init.repeat(len(reasoning_ids), 1).to(dtype))
         tied = bool(getattr(self.backbone.config, "tie_word_embeddings", False))
-        self.reasoning_output = None if tied else nn.Parameter(self.reasoning_embeddings.detach().clone())
+        self.reasoning_rows = ReasoningTokenRows(init.repeat(len(reasoning_ids), 1).to(dtype), tied)
+        self._register_load_state_dict_pre_hook(rename_flat_reasoning_rows)
 
         self.proprio_projector = two_layer_mlp(config.state_dim, config.proprio_hidden_dim, hidden)
         self.action_head = two_layer_mlp(hidden, config.action_head_hidden_dim, config.chunk_size * config.action_dim)
@@ -91,23 +123,30 @@ class CoTinyVLAModel(nn.Module):
 
     @property
     def dtype(self) -> torch.dtype:
-        return self.reasoning_embeddings.dtype
+        return self.reasoning_rows.embeddings.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.reasoning_rows.embeddings.device
 
     def head_parameters(self) -> list[nn.Parameter]:
         """Parameters new to CoTinyVLA (trained at the head learning rate)."""
-        heads = [self.reasoning_embeddings, *self.proprio_projector.parameters(), *self.action_head.parameters()]
-        return heads + ([self.reasoning_output] if self.reasoning_output is not None else [])
+        return [
+            *self.reasoning_rows.parameters(),
+            *self.proprio_projector.parameters(),
+            *self.action_head.parameters(),
+        ]
 
     def embed(self, input_ids: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """Token embeddings with the reasoning rows and the proprio soft token substituted."""
         embeds = self.with_reasoning_rows(
-            input_ids, self.backbone.get_input_embeddings()(input_ids), self.reasoning_embeddings
+            input_ids, self.backbone.get_input_embeddings()(input_ids), self.reasoning_rows.embeddings
         )
         proprio_positions = input_ids == self.layout.proprio_id
         if proprio_positions.any():
             if state is None:
                 raise ValueError("the stream has a <|proprio|> token but no state was given")
-            proprio = self.proprio_projector(state.to(self.proprio_projector[0].weight.dtype)).to(embeds.dtype)
+            proprio = self.proprio_projector(state.to(parameter_dtype(self.proprio_projector))).to(embeds.dtype)
             counts = proprio_positions.sum(-1)
             if not bool((counts == 1).all()):
                 raise ValueError(f"each stream needs exactly one <|proprio|> token, got {counts.tolist()}")
@@ -176,7 +215,7 @@ class CoTinyVLAModel(nn.Module):
 
     def reasoning_logits(self, hidden: torch.Tensor, token_ids: torch.Tensor | None = None) -> torch.Tensor:
         """Vocabulary logits (…, V) with the reasoning tokens' own output rows; only ``token_ids``'s when given."""
-        output_rows = self.reasoning_embeddings if self.reasoning_output is None else self.reasoning_output
+        output_rows = self.reasoning_rows.output_rows
         if token_ids is not None:
             return hidden @ self.with_reasoning_rows(token_ids, self.backbone.lm_head.weight[token_ids], output_rows).T
         logits = self.backbone.lm_head(hidden)
@@ -185,7 +224,7 @@ class CoTinyVLAModel(nn.Module):
     def action_chunk(self, query_hidden: torch.Tensor) -> torch.Tensor:
         """(B, H) hidden state at the action query -> (B, chunk_size, action_dim) normalised actions, the
         output the action loss trains (unbounded for a "linear" head)."""
-        chunk = self.action_head(query_hidden.float().to(self.action_head[0].weight.dtype)).float()
+        chunk = self.action_head(query_hidden.float().to(parameter_dtype(self.action_head))).float()
         if self.config.action_head_output == "tanh":
             chunk = torch.tanh(chunk)
         return chunk.view(-1, self.config.chunk_size, self.config.action_dim)

@@ -54,7 +54,7 @@ class ClosedLoopEngine:
 
     @property
     def device(self) -> torch.device:
-        return self.model.reasoning_embeddings.device
+        return self.model.device
 
     def reset(self) -> None:
         """End the current episodes; their chunk records stay in ``finished`` (lerobot-eval resets first)."""
