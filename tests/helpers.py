@@ -11,6 +11,18 @@ THIRD, WRIST = "observation.images.image", "observation.images.image2"
 PLAN = ["reach the bowl", "grasp the bowl", "lift the bowl", "place the bowl"]
 
 
+def tiny_policy_args(backbone) -> list[str]:
+    """`lerobot-train` flags for a fresh tiny CoTinyVLA on the CPU (64x64 frames, narrow heads)."""
+    return [
+        "--policy.type=cotinyvla",
+        f"--policy.backbone={backbone}",
+        "--policy.device=cpu",
+        "--policy.image_size=64",
+        "--policy.proprio_hidden_dim=32",
+        "--policy.action_head_hidden_dim=32",
+    ]
+
+
 def think_text(step: int = 2, gripper: GripperState = GripperState.CLOSED) -> str:
     return Think(step, PLAN[step - 1], gripper, "lift the bowl").format()
 

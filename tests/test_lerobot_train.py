@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import tiny_policy_args
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
 
@@ -141,12 +142,7 @@ def test_bfloat16_training_keeps_float32_weights_that_every_step_moves(tmp_path,
 
 def train_args(tiny_backbone: Path, dataset_root: Path, output_dir: Path) -> list[str]:
     return [
-        "--policy.type=cotinyvla",
-        f"--policy.backbone={tiny_backbone}",
-        "--policy.device=cpu",
-        "--policy.image_size=64",
-        "--policy.proprio_hidden_dim=32",
-        "--policy.action_head_hidden_dim=32",
+        *tiny_policy_args(tiny_backbone),
         "--steps=8",
         "--save_freq=4",
         "--seed=3",

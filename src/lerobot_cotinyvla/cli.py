@@ -272,6 +272,13 @@ def _add_commands(subcommands) -> None:
     )
     parser.set_defaults(run=_report)
 
+    parser = subcommands.add_parser("push", help="upload a checkpoint with its backbone files and a model card")
+    parser.add_argument("checkpoint", help="a pretrained_model folder (lerobot-train's checkpoints/NNNNNN/...)")
+    parser.add_argument("repo_id", help="the Hub model repo, e.g. you/cotinyvla-libero")
+    parser.add_argument("--report", help="a `cotinyvla report --out` folder: its tables go into the model card")
+    parser.add_argument("--private", action="store_true", help="create the repo private")
+    parser.set_defaults(run=_push)
+
     parser = subcommands.add_parser("libero-plus", help="LIBERO-Plus: shard configs for lerobot-eval, merge of shards")
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     shards = actions.add_parser("shards", help="one lerobot-eval config file per task-id range of a suite")
@@ -287,6 +294,32 @@ def _add_commands(subcommands) -> None:
     for action in (shards, merge):
         action.add_argument("--metadata", help="LIBERO-plus's task_classification.json (default: the installed one)")
     parser.set_defaults(run=_libero_plus)
+
+
+def _push(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from lerobot_cotinyvla.policy.hub import push_checkpoint
+
+    dataset_meta = None
+    train_file = Path(args.checkpoint) / "train_config.json"
+    if train_file.is_file():  # the training dataset's size for the card, when it is on this machine
+        import json
+
+        from lerobot.datasets import LeRobotDatasetMetadata
+
+        dataset = json.loads(train_file.read_text()).get("dataset", {})
+        if dataset.get("root") and Path(dataset["root"], "meta", "info.json").is_file():
+            dataset_meta = LeRobotDatasetMetadata(dataset["repo_id"], root=dataset["root"])
+    print(
+        push_checkpoint(
+            args.checkpoint,
+            args.repo_id,
+            report_dir=args.report,
+            dataset_meta=dataset_meta,
+            private=args.private or None,
+        )
+    )
 
 
 def _libero_plus(args: argparse.Namespace) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import tempfile
 from pathlib import Path
 
 import torch
@@ -19,6 +20,7 @@ from transformers.trainer_pt_utils import get_parameter_names
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.policy.backbone import save_backbone_files
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
+from lerobot_cotinyvla.policy.hub import push_checkpoint
 from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
 from lerobot_cotinyvla.policy.inference.records import summarize_chunks
 from lerobot_cotinyvla.policy.training_stream import TrainingStreamBuilder
@@ -159,6 +161,24 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
         self.eval()
         self.engine.observe(batch)
         return self.engine.next_actions(batch, batch[OBS_STATE])
+
+    def push_model_to_hub(self, cfg, peft_model=None, state_dict=None, dataset_meta=None) -> None:
+        """`lerobot-train --policy.push_to_hub=true`: the whole checkpoint and CoTinyVLA's model card
+        (`hub.py`); lerobot-train pushes the processors right after. A PEFT adapter goes up LeRobot's
+        way: its base checkpoint holds the backbone files."""
+        if peft_model is not None:
+            return super().push_model_to_hub(cfg, peft_model=peft_model, dataset_meta=dataset_meta)
+        with tempfile.TemporaryDirectory() as tmp:
+            self.save_pretrained(tmp, state_dict=state_dict)
+            cfg.save_pretrained(tmp)
+            url = push_checkpoint(
+                tmp,
+                self.config.repo_id,
+                dataset_meta=dataset_meta,
+                private=self.config.private,
+                commit_message="Upload policy weights, train config and readme",
+            )
+        logger.info(f"Model pushed to {url}")  # the line LeRobot's HF Jobs runner watches for
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
