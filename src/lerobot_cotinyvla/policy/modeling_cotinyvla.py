@@ -51,6 +51,8 @@ logger = logging.getLogger(__name__)
 class CoTinyVLAPolicy(PreTrainedPolicy):
     config_class = CoTinyVLAConfig
     name = "cotinyvla"
+    # FSDP's wrap units (Accelerate's transformer-based auto wrap reads them): Qwen3.5's own.
+    _no_split_modules = ["Qwen3_5DecoderLayer", "Qwen3_5VisionBlock"]
 
     def __init__(
         self,

@@ -1,0 +1,92 @@
+"""Data-parallel training through LeRobot's documented launch (`accelerate launch --multi_gpu ...
+lerobot-train`), here as two CPU processes over gloo; `rank_probe.py` records each rank's steps."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from helpers import tiny_policy_args
+
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+
+ACCELERATE = str(Path(sys.executable).with_name("accelerate"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_keep_identical_parameters_draw_their_own_paraphrases_and_write_one_checkpoint(
+    tmp_path, tiny_backbone, dataset_root
+):
+    probe = tmp_path / "probe"
+    command = [
+        ACCELERATE,
+        "launch",
+        "--multi_gpu",  # torchrun's launcher; with --policy.device=cpu, Accelerate picks gloo on the CPU
+        "--num_processes=2",
+        "--num_machines=1",
+        "--mixed_precision=no",
+        "--dynamo_backend=no",
+        f"--main_process_port={free_port()}",
+        str(Path(__file__).with_name("rank_probe.py")),
+        str(probe),
+        *tiny_policy_args(tiny_backbone),
+        "--policy.push_to_hub=false",
+        "--dataset.repo_id=local/cotinyvla_test",
+        f"--dataset.root={dataset_root}",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        "--log_freq=1",
+        "--steps=3",
+        "--save_freq=3",
+        f"--output_dir={tmp_path / 'run'}",
+    ]
+    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
+    result = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-4000:]
+    assert "step:3 smpl:12 " in output  # 2 ranks x batch 2 per step: the effective batch is 4
+
+    ranks = [[json.loads(line) for line in (probe / f"rank{r}.jsonl").read_text().splitlines()] for r in (0, 1)]
+    assert [s["step"] for s in ranks[0]] == [s["step"] for s in ranks[1]] == [1, 2, 3]
+    for step0, step1 in zip(*ranks, strict=True):
+        assert step0["params"] == step1["params"]  # bit-identical after every optimizer step
+        assert {d["rank_seen"] for d in step0["draws"]} == {0} and {d["rank_seen"] for d in step1["draws"]} == {1}
+        assert not {d["sample"] for d in step0["draws"]} & {d["sample"] for d in step1["draws"]}
+    assert len({s["params"] for s in ranks[0]}) == 3  # and they did move
+
+    checkpoints = sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir() if p.name != "last")
+    assert checkpoints == ["000003"]
+    saved = CoTinyVLAPolicy.from_pretrained(tmp_path / "run" / "checkpoints" / "000003" / "pretrained_model")
+    digest = hashlib.sha256()
+    for _, parameter in sorted(saved.named_parameters()):
+        digest.update(parameter.detach().contiguous().numpy().tobytes())
+    assert digest.hexdigest() == ranks[0][-1]["params"]
+
+
+def test_fsdp_wraps_each_decoder_layer_and_vision_block(make_config, stats):
+    """Accelerate's transformer-based auto wrap (FSDP2), as `accelerate launch --use_fsdp` applies it, on the
+    policy: one unit per Qwen3.5 decoder layer and vision block. (FSDP needs GPUs: lerobot-train on the CPU
+    runs Accelerate's MULTI_CPU data parallelism instead.)"""
+    from accelerate.utils import FullyShardedDataParallelPlugin
+    from accelerate.utils.fsdp_utils import fsdp2_prepare_auto_wrap_policy
+
+    policy = CoTinyVLAPolicy(make_config())
+    plugin = FullyShardedDataParallelPlugin(fsdp_version=2, auto_wrap_policy="transformer_based_wrap")
+    wraps = fsdp2_prepare_auto_wrap_policy(plugin, policy)
+    wrapped = [name for name, module in policy.named_modules() if wraps(module)]
+    backbone = policy.model.backbone
+    text_layers = len(backbone.model.language_model.layers)
+    vision_blocks = len(backbone.model.visual.blocks)
+    assert len(wrapped) == text_layers + vision_blocks
+    assert all(".language_model.layers." in name or ".visual.blocks." in name for name in wrapped)
