@@ -11,6 +11,19 @@ THIRD, WRIST = "observation.images.image", "observation.images.image2"
 PLAN = ["reach the bowl", "grasp the bowl", "lift the bowl", "place the bowl"]
 
 
+def local_training_args(dataset_root) -> list[str]:
+    """`lerobot-train` flags for the tests' local dataset: no Hub, no wandb, batch 2, a log line per step."""
+    return [
+        "--policy.push_to_hub=false",
+        "--dataset.repo_id=local/cotinyvla_test",
+        f"--dataset.root={dataset_root}",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        "--log_freq=1",
+    ]
+
+
 def tiny_policy_args(backbone) -> list[str]:
     """`lerobot-train` flags for a fresh tiny CoTinyVLA on the CPU (64x64 frames, narrow heads)."""
     return [

@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from helpers import tiny_policy_args
+from helpers import local_training_args, tiny_policy_args
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 
@@ -40,13 +40,7 @@ def test_two_processes_keep_identical_parameters_draw_their_own_paraphrases_and_
         str(Path(__file__).with_name("rank_probe.py")),
         str(probe),
         *tiny_policy_args(tiny_backbone),
-        "--policy.push_to_hub=false",
-        "--dataset.repo_id=local/cotinyvla_test",
-        f"--dataset.root={dataset_root}",
-        "--batch_size=2",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        "--log_freq=1",
+        *local_training_args(dataset_root),
         "--steps=3",
         "--save_freq=3",
         f"--output_dir={tmp_path / 'run'}",

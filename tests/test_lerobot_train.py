@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import tiny_policy_args
+from helpers import local_training_args, tiny_policy_args
 
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
 
@@ -26,18 +26,6 @@ def run(args: list[str], cwd: Path) -> str:
 
 def logged(output: str, key: str) -> list[float]:
     return [float(v) for v in re.findall(rf"{key}:([0-9.]+)", output)]
-
-
-def common(dataset_root: Path) -> list[str]:
-    return [
-        "--policy.push_to_hub=false",
-        "--dataset.repo_id=local/cotinyvla_test",
-        f"--dataset.root={dataset_root}",
-        "--batch_size=2",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        "--log_freq=1",
-    ]
 
 
 def test_policy_type_is_discovered_in_a_fresh_process():
@@ -59,7 +47,7 @@ def trained(tmp_path_factory, tiny_backbone, dataset_root):
             "--steps=3",
             "--save_freq=3",
             f"--output_dir={work / 'run'}",
-            *common(dataset_root),
+            *local_training_args(dataset_root),
         ],
         cwd=work,
     )
@@ -90,7 +78,7 @@ def test_checkpoint_trains_on_with_policy_path(trained, dataset_root, tmp_path):
             "--steps=2",
             "--save_freq=2",
             f"--output_dir={tmp_path / 'finetune'}",
-            *common(dataset_root),
+            *local_training_args(dataset_root),
         ],
         cwd=tmp_path,
     )
@@ -126,7 +114,7 @@ def test_bfloat16_training_keeps_float32_weights_that_every_step_moves(tmp_path,
             "--steps=4",
             "--save_freq=2",
             f"--output_dir={tmp_path / 'run'}",
-            *common(dataset_root),
+            *local_training_args(dataset_root),
         ],
         cwd=tmp_path,
     )
@@ -147,7 +135,7 @@ def train_args(tiny_backbone: Path, dataset_root: Path, output_dir: Path) -> lis
         "--save_freq=4",
         "--seed=3",
         f"--output_dir={output_dir}",
-        *common(dataset_root),
+        *local_training_args(dataset_root),
     ]
 
 
@@ -209,7 +197,7 @@ def test_lora_trains_adapters_and_heads_and_its_checkpoint_reloads(trained, data
             "--steps=3",
             "--save_freq=3",
             f"--output_dir={tmp_path / 'lora'}",
-            *common(dataset_root),
+            *local_training_args(dataset_root),
         ],
         cwd=tmp_path,
     )
