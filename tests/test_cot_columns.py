@@ -70,3 +70,79 @@ def test_unknown_task_strings_are_named(tmp_path):
     known = set(libero_instructions()) - {"pick up the black bowl next to the ramekin and place it on the plate"}
     with pytest.raises(ValueError, match="'pick up the black bowl next to the ramekin.*not among LIBERO's 40"):
         annotate(root, rule_labeller(), known_instructions=known)
+
+
+def language_columns(root):
+    return [
+        pq.read_table(p).column("language_persistent").to_pylist() for p in sorted((root / "data").rglob("*.parquet"))
+    ]
+
+
+@pytest.fixture
+def unlabelled(tmp_path):
+    """Two copies of one unlabelled 4-episode dataset, and the labels an unsharded run writes."""
+    import shutil
+
+    reference = build_dataset(tmp_path / "reference", episodes=4, frames=120, image_size=16, with_cot=False)
+    work = tmp_path / "work"
+    shutil.copytree(reference, work)
+    annotate(reference, rule_labeller())
+    return work, language_columns(reference)
+
+
+def test_shards_label_into_their_own_journals_and_merge_into_the_unsharded_labels(unlabelled, tmp_path):
+    root, expected = unlabelled
+    before = snapshot(root)
+    journals = [tmp_path / f"journal{i}" for i in range(2)]
+    for i, journal in enumerate(journals):  # e.g. two machines
+        assert annotate(root, rule_labeller(), journal_dir=journal, shard=(i, 2)) == 2
+    assert snapshot(root) == before  # shards write nothing into the dataset
+    assert annotate(root, rule_labeller(), journal_dir=tmp_path / "final", merge_journals=journals) == 4
+    assert language_columns(root) == expected
+    assert not (tmp_path / "final").exists()
+
+
+def test_a_journal_of_another_teacher_is_refused_and_kept(unlabelled, tmp_path):
+    root, _ = unlabelled
+    journal = tmp_path / "journal"
+    annotate(root, rule_labeller(), journal_dir=journal, shard=(0, 2))
+    kept = snapshot(journal)
+    with pytest.raises(ValueError, match="a changed teacher or prompt must not reuse them"):
+        annotate(root, rule_labeller(chunk_size=4), journal_dir=journal)
+    assert snapshot(journal) == kept
+
+
+def test_a_folder_that_is_not_a_journal_is_refused_and_untouched(unlabelled, tmp_path):
+    root, _ = unlabelled
+    folder = tmp_path / "my_notes"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match="not a journal of ours"):
+        annotate(root, rule_labeller(), journal_dir=folder)
+    assert (folder / "notes.txt").read_text() == "mine" and len(list(folder.iterdir())) == 1
+
+
+def test_a_write_killed_between_its_file_moves_is_finished_by_the_next_run(unlabelled, tmp_path, monkeypatch):
+    from pathlib import Path
+
+    root, expected = unlabelled
+    real_replace, moves = Path.replace, []
+
+    def crash_after_the_first_move(self, target):
+        if str(self).endswith(".parquet.tmp") or str(self).endswith("info.json.tmp"):
+            if moves:
+                raise KeyboardInterrupt  # the process dies here: one file moved, the others not
+            moves.append(target)
+        return real_replace(self, target)
+
+    monkeypatch.setattr(Path, "replace", crash_after_the_first_move)
+    with pytest.raises(KeyboardInterrupt):
+        annotate(root, rule_labeller(), journal_dir=tmp_path / "journal")
+    monkeypatch.setattr(Path, "replace", real_replace)
+    assert len(moves) == 1
+    with pytest.raises(RuntimeError, match="was interrupted"):
+        CoTLabelIndex.from_dataset(root)  # a half-moved dataset is never read as labelled
+    annotate(root, rule_labeller(), journal_dir=tmp_path / "journal")
+    assert language_columns(root) == expected
+    assert json.loads((root / "meta" / "info.json").read_text())["features"]["language_persistent"]
+    CoTLabelIndex.from_dataset(root)

@@ -156,3 +156,18 @@ def test_llm_paraphrases_that_drop_an_object_are_refused():
     reply = '{"paraphrases": ["set the bowl on the cooktop", "set the bowl on the table"]}'
     with pytest.raises(ReasoningFormatError, match="drop an object"):
         parse_paraphrase_reply(reply, "put the bowl on the stove", 2)
+
+
+def test_a_journal_of_another_served_model_is_not_resumed(server, tmp_path):
+    _, url = server()
+    root = build_dataset(tmp_path / "ds", episodes=2, frames=24, image_size=16, with_cot=False)
+    journal = tmp_path / "journal"
+    first = teacher_labeller(root, VisionLanguageTeacher(endpoint(url)))
+    annotate(root, first, journal_dir=journal, shard=(0, 2))
+    other = teacher_labeller(root, VisionLanguageTeacher(endpoint(url, model="another-teacher")))
+    assert (
+        other.fingerprint["model"] == "another-teacher" and other.fingerprint["source"] == first.fingerprint["source"]
+    )
+    with pytest.raises(ValueError, match="holds labels of teacher"):
+        annotate(root, other, journal_dir=journal)
+    assert annotate(root, first, journal_dir=journal) == 2  # the same teacher resumes it

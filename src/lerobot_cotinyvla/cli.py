@@ -67,6 +67,14 @@ def _annotate(args: argparse.Namespace) -> None:
     else:
         paraphrases = None if args.no_paraphrases else (lambda task: paraphrases_for(task, seed=args.seed))
     known = None if args.no_paraphrases else set(libero_instructions())
+    shard = None
+    if args.shard:
+        try:
+            shard = tuple(int(part) for part in args.shard.split("/"))
+        except ValueError:
+            shard = ()
+        if len(shard) != 2:
+            raise ValueError(f"--shard: expected I/N (e.g. 0/4), got {args.shard!r}")
     count = annotate(
         root,
         labeller,
@@ -74,8 +82,13 @@ def _annotate(args: argparse.Namespace) -> None:
         concurrency=args.concurrency,
         paraphrases=paraphrases,
         known_instructions=known,
+        shard=shard,
+        merge_journals=args.merge_journal,
     )
-    print(f"annotated {count} episodes of {root}")
+    if shard is None:
+        print(f"annotated {count} episodes of {root}")
+    else:
+        print(f"shard {args.shard}: {count} episodes labelled into the journal; run without --shard to write")
 
 
 def _paraphrase(args: argparse.Namespace) -> None:
@@ -200,6 +213,18 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--retries", type=int, default=4, help="retries per request (timeouts, 429, 5xx)")
     parser.add_argument("--reasks", type=int, default=2, help="re-asks after an invalid answer")
     parser.add_argument("--journal", help="resume folder (default: .ROOT.annotation-journal beside the dataset)")
+    parser.add_argument(
+        "--shard",
+        metavar="I/N",
+        help="label only episodes with index %% N == I into the journal, write nothing into the dataset",
+    )
+    parser.add_argument(
+        "--merge-journal",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="another shard's journal (e.g. from another machine) to take in first; repeatable",
+    )
     parser.add_argument("--chunk-size", type=int, default=8)
     parser.add_argument("--seed", type=int, default=42, help="paraphrase seed")
     parser.add_argument("--no-paraphrases", action="store_true", help="write PLAN/THINK only")

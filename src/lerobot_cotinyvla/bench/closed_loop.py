@@ -234,6 +234,12 @@ def compile_counters() -> dict[str, int]:
 
 def bench_policy(model: str, dtype: str, device: str, backbone: str, **overrides) -> CoTinyVLAPolicy:
     """A policy with random weights: the tiny backbone, or the full-size Qwen3.5-0.8B architecture."""
+    torch.manual_seed(0)
+    return CoTinyVLAPolicy(bench_config(model, dtype, device, backbone, **overrides)).to(device).eval()
+
+
+def bench_config(model: str, dtype: str, device: str, backbone: str, **overrides):
+    """The config of `bench_policy`: 8+8 frames at 224x224, the paper's reasoning lengths."""
     from lerobot.configs import FeatureType, PolicyFeature
 
     from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
@@ -256,5 +262,4 @@ def bench_policy(model: str, dtype: str, device: str, backbone: str, **overrides
         max_think_slot_tokens=5,  # random weights run every slot to its cap: about the paper's slot lengths
     )
     fields.update(overrides)
-    torch.manual_seed(0)
-    return CoTinyVLAPolicy(CoTinyVLAConfig(**fields)).to(device).eval()
+    return CoTinyVLAConfig(**fields)

@@ -4,13 +4,19 @@ Per episode a teacher gives one PLAN and THINKs at 10 uniformly spaced chunks. F
 to a journal (one JSON file each, written atomically) so a killed run resumes without losing or
 repeating work; only when every episode is labelled are the columns written into the dataset, in one
 atomic step (`cot_columns.write_cot_columns`), so a failed run leaves the dataset as it was.
+
+The journal records the teacher's fingerprint (which teacher, model, sampling and the source of its
+prompts and parsers): a run with another teacher refuses the journal instead of mixing its labels
+in. Shards (`shard=(i, n)`: episodes whose index is i modulo n) label into one shared journal or
+into their own, merged by `Journal.merge`; a run without a shard labels what is left and writes.
 """
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import json
 import logging
-import shutil
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -20,7 +26,12 @@ import numpy as np
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from lerobot_cotinyvla.data.cot_columns import episode_rows, labelled_chunk_starts, write_cot_columns
+from lerobot_cotinyvla.data.cot_columns import (
+    episode_rows,
+    finish_interrupted_write,
+    labelled_chunk_starts,
+    write_cot_columns,
+)
 from lerobot_cotinyvla.reasoning import gripper_gap_from_state, gripper_state_from_gap
 
 logger = logging.getLogger(__name__)
@@ -38,6 +49,19 @@ class Episode:
 
 
 EpisodeLabeller = Callable[[Episode], tuple[list[str], list[tuple[float, str]]]]
+
+
+@dataclass(frozen=True)
+class Labeller:
+    """Labels one episode; ``fingerprint`` names everything its labels depend on."""
+
+    label_episode: EpisodeLabeller
+    fingerprint: dict
+
+
+def source_digest(*modules) -> str:
+    """A digest of the modules' source: the prompts and parsers a teacher's labels come from."""
+    return hashlib.sha256("".join(inspect.getsource(m) for m in modules).encode()).hexdigest()[:16]
 
 
 def dataset_info(root: Path) -> dict:
@@ -94,11 +118,28 @@ def check_known_instructions(episodes: list[Episode], known: set[str]) -> None:
 
 
 class Journal:
-    """One JSON file per finished episode; written to a temporary name and renamed into place."""
+    """One JSON file per finished episode (written to a temporary name and renamed into place), and
+    `teacher.json`, the fingerprint of the teacher whose labels they are."""
 
-    def __init__(self, folder: Path):
+    FINGERPRINT = "teacher.json"
+
+    def __init__(self, folder: Path, fingerprint: dict):
         self.folder = folder
+        marker = folder / self.FINGERPRINT
+        if folder.is_dir() and any(folder.iterdir()) and not marker.is_file():
+            raise FileExistsError(f"journal: {folder} holds files but no {self.FINGERPRINT}; not a journal of ours")
         folder.mkdir(parents=True, exist_ok=True)
+        try:  # first of several shards to start: write it; the others compare
+            with marker.open("x") as file:
+                json.dump(fingerprint, file, sort_keys=True)
+        except FileExistsError:
+            saved = json.loads(marker.read_text())
+            if saved != fingerprint:
+                raise ValueError(
+                    f"journal: {folder} holds labels of teacher {saved}, not of this run's {fingerprint}; a changed "
+                    "teacher or prompt must not reuse them: move the journal away or pass --journal NEW_DIR"
+                ) from None
+        self.fingerprint = fingerprint
 
     def path(self, episode: int) -> Path:
         return self.folder / f"episode_{episode:06d}.json"
@@ -115,29 +156,76 @@ class Journal:
         entry = json.loads(self.path(episode).read_text())
         return entry["plan"], [(float(t), text) for t, text in entry["thinks"]]
 
+    def merge(self, other: Path) -> int:
+        """Take in the episodes of another shard's journal (same teacher); how many were new."""
+        source = Journal(other, self.fingerprint)
+        new = 0
+        for episode in sorted(source.done()):
+            if episode in self.done():
+                if self.read(episode) != source.read(episode):
+                    raise ValueError(f"journal: episode {episode} is labelled differently in {other} and {self.folder}")
+                continue
+            self.write(episode, *source.read(episode))
+            new += 1
+        return new
+
+    def remove(self) -> None:
+        """Delete the journal's own files, and the folder if nothing else is in it."""
+        for path in [*self.folder.glob("episode_*.json"), *self.folder.glob("episode_*.tmp")]:
+            path.unlink()
+        (self.folder / self.FINGERPRINT).unlink()
+        if not any(self.folder.iterdir()):
+            self.folder.rmdir()
+
 
 def annotate(
     root: str | Path,
-    label_episode: EpisodeLabeller,
+    labeller: Labeller,
     *,
     journal_dir: str | Path | None = None,
     concurrency: int = 1,
     paraphrases: Callable[[str], list[str]] | None = None,
     known_instructions: set[str] | None = None,
+    shard: tuple[int, int] | None = None,
+    merge_journals: list[str | Path] = (),
 ) -> int:
-    """Label every episode (resuming from the journal), then write the columns; returns episodes labelled."""
+    """Label the episodes (resuming from the journal) and write the columns; returns episodes labelled.
+
+    With ``shard=(i, n)`` only episodes whose index is i modulo n are labelled, into the journal, and
+    nothing is written into the dataset. ``merge_journals``: other shards' journals, taken in first.
+    """
     root = Path(root)
+    if shard is not None and not 0 <= shard[0] < shard[1]:
+        raise ValueError(f"shard: expected I/N with 0 <= I < N, got {shard[0]}/{shard[1]}")
+    finish_interrupted_write(root)  # a crashed write's moves, before anything reads the dataset
     episodes = read_episodes(root)
     if known_instructions is not None:
         check_known_instructions(episodes, known_instructions)
-    journal = Journal(Path(journal_dir) if journal_dir else root.parent / f".{root.name}.annotation-journal")
-    pending = [e for e in episodes if e.index not in journal.done()]
+    folder = Path(journal_dir) if journal_dir else root.parent / f".{root.name}.annotation-journal"
+    journal = Journal(folder, labeller.fingerprint)
+    for other in merge_journals:
+        logger.info("merged %d episode(s) from %s", journal.merge(Path(other)), other)
+    mine = [e for e in episodes if shard is None or e.index % shard[1] == shard[0]]
+    pending = [e for e in mine if e.index not in journal.done()]
+    label_into_journal(journal, labeller, mine, pending, concurrency)
+    if shard is not None:
+        return len(mine)
+    rows = {}
+    for episode in episodes:
+        plan, thinks = journal.read(episode.index)
+        rows[episode.index] = episode_rows(plan, thinks, paraphrases(episode.instruction) if paraphrases else [])
+    write_cot_columns(root, rows)
+    journal.remove()  # a later run (another teacher, say) must not reuse these labels
+    return len(rows)
+
+
+def label_into_journal(journal: Journal, labeller: Labeller, mine: list, pending: list, concurrency: int) -> None:
     failures = []
     with (
         ThreadPoolExecutor(max_workers=max(1, concurrency)) as pool,
-        tqdm(total=len(episodes), initial=len(episodes) - len(pending), desc="annotating", unit="episode") as progress,
+        tqdm(total=len(mine), initial=len(mine) - len(pending), desc="annotating", unit="episode") as progress,
     ):
-        futures = {pool.submit(label_episode, episode): episode for episode in pending}
+        futures = {pool.submit(labeller.label_episode, episode): episode for episode in pending}
         for future in as_completed(futures):
             episode = futures[future]
             try:
@@ -153,24 +241,22 @@ def annotate(
             f"{len(failures)} episode(s) could not be labelled (first: episode {index}: {error}); finished "
             f"episodes are kept in {journal.folder}, run the same command again to resume"
         ) from error
-    rows = {}
-    for episode in episodes:
-        plan, thinks = journal.read(episode.index)
-        rows[episode.index] = episode_rows(plan, thinks, paraphrases(episode.instruction) if paraphrases else [])
-    write_cot_columns(root, rows)
-    shutil.rmtree(journal.folder)  # a later run (another teacher, say) must not reuse these labels
-    return len(rows)
 
 
-def rule_labeller(chunk_size: int = 8) -> EpisodeLabeller:
-    from lerobot_cotinyvla.data.rule_teacher import think_labels
+def rule_labeller(chunk_size: int = 8) -> Labeller:
+    from lerobot_cotinyvla.data import rule_teacher
 
-    return lambda episode: think_labels(episode.instruction, episode.states, episode.fps, chunk_size)
+    return Labeller(
+        lambda episode: rule_teacher.think_labels(episode.instruction, episode.states, episode.fps, chunk_size),
+        {"teacher": "rule", "chunk_size": chunk_size, "source": source_digest(rule_teacher)},
+    )
 
 
-def teacher_labeller(root: Path, teacher, chunk_size: int = 8) -> EpisodeLabeller:
+def teacher_labeller(root: Path, teacher, chunk_size: int = 8) -> Labeller:
     """PLAN from the first frame, THINKs at the labelled chunks, frames read through LeRobotDataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_cotinyvla.data import http_teacher
 
     dataset = LeRobotDataset(repo_id=f"local/{root.name}", root=root)
 
@@ -198,4 +284,13 @@ def teacher_labeller(root: Path, teacher, chunk_size: int = 8) -> EpisodeLabelle
             thinks.append((start / episode.fps, text))
         return plan, thinks
 
-    return label
+    endpoint = teacher.endpoint
+    fingerprint = {
+        "teacher": type(teacher).__name__,
+        "model": endpoint.model,
+        "temperature": endpoint.temperature,
+        "extra_body": endpoint.extra_body,
+        "chunk_size": chunk_size,
+        "source": source_digest(http_teacher),
+    }
+    return Labeller(label, fingerprint)

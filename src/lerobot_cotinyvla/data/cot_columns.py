@@ -17,6 +17,7 @@ between two labelled ones reuse the most recent label.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from lerobot.datasets.language_render import active_at
 from lerobot_cotinyvla.reasoning import format_plan, parse_plan, parse_think
 
 INFO_PATH = Path("meta/info.json")
+COMMIT_RECORD = Path("meta/cot_columns.commit.json")
 THINK_LABELS_PER_EPISODE = 10
 PLAN_STYLE, THINK_STYLE, PARAPHRASE_STYLE = "plan", "subtask", "task_aug"
 
@@ -73,10 +75,15 @@ def episode_rows(plan: list[str] | None, thinks: list[tuple[float, str]], paraph
 def write_cot_columns(root: str | Path, rows_by_episode: dict[int, list[dict]]) -> None:
     """Write the rows into every data file of the dataset at ``root``, replacing earlier ones.
 
-    Every new file is written next to the old one first; only when all are written are they moved into
-    place, so a failure leaves the dataset as it was.
+    Atomic across files: every new file (the data files and `meta/info.json`) is written and synced
+    beside the old one first, a failure there leaves the dataset as it was; then a commit record
+    listing the moves is written, the files are moved into place and the record removed. A crash
+    while they move leaves the record, and `finish_interrupted_write` (which the next write, and
+    `cotinyvla annotate`, run first) completes the moves; readers of the columns refuse a dataset
+    with a record.
     """
     root = Path(root)
+    finish_interrupted_write(root)
     info = json.loads((root / INFO_PATH).read_text())
     data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
     if not data_files:
@@ -97,12 +104,53 @@ def write_cot_columns(root: str | Path, rows_by_episode: dict[int, list[dict]]) 
         info_staging = (root / INFO_PATH).with_suffix(".json.tmp")
         info_staging.write_text(json.dumps(info, indent=4))
         staged.append((info_staging, root / INFO_PATH))
+        for staging, _ in staged:
+            sync(staging)
+        record = root / COMMIT_RECORD
+        record_staging = record.with_suffix(".tmp")
+        moves = [[str(s.relative_to(root)), str(t.relative_to(root))] for s, t in staged]
+        record_staging.write_text(json.dumps({"moves": moves}))
+        sync(record_staging)
+        record_staging.replace(record)  # the commit point
+        sync(record.parent)
     except BaseException:
         for staging, _ in staged:
             staging.unlink(missing_ok=True)
         raise
-    for staging, target in staged:
-        staging.replace(target)
+    finish_interrupted_write(root)
+
+
+def sync(path: Path) -> None:
+    """fsync a file or folder, so a rename after it cannot reach the disk before its contents."""
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def finish_interrupted_write(root: str | Path) -> bool:
+    """Complete the moves of a committed `write_cot_columns` (idempotent); whether there was one."""
+    root = Path(root)
+    record = root / COMMIT_RECORD
+    if not record.is_file():
+        return False
+    moves = json.loads(record.read_text())["moves"]
+    for staging, target in moves:
+        if (root / staging).is_file():  # not moved yet
+            (root / staging).replace(root / target)
+    for folder in {(root / target).parent for _, target in moves}:
+        sync(folder)
+    record.unlink()
+    return True
+
+
+def check_no_interrupted_write(root: Path) -> None:
+    if (root / COMMIT_RECORD).is_file():
+        raise RuntimeError(
+            f"{root}: a write of the CoT columns was interrupted ({COMMIT_RECORD} is there) and the data files are "
+            f"mixed; run `cotinyvla annotate {root}` again, which finishes it first"
+        )
 
 
 @dataclass(frozen=True)
@@ -131,6 +179,7 @@ class CoTLabelIndex:
 
     @classmethod
     def from_dataset(cls, root: str | Path) -> CoTLabelIndex:
+        check_no_interrupted_write(Path(root))
         rows_by_episode: dict[int, list[dict]] = {}
         for path in sorted((Path(root) / "data").glob("chunk-*/file-*.parquet")):
             if LANGUAGE_PERSISTENT not in pq.read_schema(path).names:
