@@ -42,3 +42,7 @@ if [ -n "${WHEELS:-}" ] && [ -d "$WHEELS/fast-kernels" ]; then
   timeout 150 "$PYTHON" -m lerobot_cotinyvla.cli bench --model "$MODEL" --dtype bfloat16 --device "$DEVICE" \
     --chunks 6 --what loop --out "$OUT" --name "${MODEL}_bfloat16_${DEVICE}_fla" || echo "run 2 (fla): exit $?"
 fi
+# The training input pipeline (video decoding with 0..2 DataLoader workers, the preprocessor stage by
+# stage with its device step on the GPU) against the model's step.
+timeout 240 "$PYTHON" -m lerobot_cotinyvla.cli bench --what input --device "$DEVICE" --out "$OUT" \
+  --name "input_pipeline_$DEVICE" || echo "input pipeline: exit $?"

@@ -236,3 +236,22 @@ def test_lora_trains_adapters_and_heads_and_its_checkpoint_reloads(trained, data
             head, _, rest = name.removeprefix("base_model.model.model.").partition(".")
             name = f"base_model.model.model.{head}.modules_to_save.default.{rest}"
         torch.testing.assert_close(state[name], value, rtol=0, atol=0)
+
+
+def test_a_resumed_lora_run_continues_its_own_paraphrase_draws(trained, dataset_root, tmp_path):
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    work, _ = trained  # its base checkpoint was saved at step 3
+    base = work / "run" / "checkpoints" / "last" / "pretrained_model"
+    lora = [f"--policy.path={base}", "--peft.method_type=LORA", "--peft.r=4", "--save_freq=2"]
+    run([*lora, "--steps=2", f"--output_dir={tmp_path / 'lora'}", *local_training_args(dataset_root)], cwd=tmp_path)
+    config = tmp_path / "lora" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    output = run([f"--config_path={config}", "--resume=true", "--steps=4"], cwd=tmp_path)
+    assert [int(s) for s in re.findall(r"step:(\d+) ", output)] == [3, 4]
+    adapter = tmp_path / "lora" / "checkpoints" / "000004" / "pretrained_model"
+    policy_config = PreTrainedConfig.from_pretrained(adapter)
+    policy_config.pretrained_path = adapter
+    policy = make_policy(policy_config, ds_meta=LeRobotDatasetMetadata("local/cotinyvla_test", root=dataset_root))
+    assert policy.training_streams.step == 4  # the adapter's step, not its base checkpoint's 3

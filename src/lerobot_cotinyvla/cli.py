@@ -246,7 +246,14 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--model", choices=("tiny", "full"), default="tiny", help="full: Qwen3.5-0.8B, random weights")
     parser.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--what", nargs="+", choices=("loop", "profile"), default=["loop", "profile"])
+    parser.add_argument(
+        "--what",
+        nargs="+",
+        choices=("loop", "profile", "presets", "input"),
+        default=["loop", "profile"],
+        help="presets: full-size trainable parameters and training memory per preset (one CPU step each); "
+        "input: samples/s of the training input pipeline (video decoding, preprocessor) against the model's step",
+    )
     parser.add_argument("--chunks", type=int, default=4, help="chunks per episode (the first is the initial one)")
     parser.add_argument("--backbone", help="processor/tokenizer folder (default: a tiny one written to a temp dir)")
     parser.add_argument("--threads", type=int, help="torch CPU threads")
@@ -380,6 +387,15 @@ def _bench(args: argparse.Namespace) -> None:
         report["forward_profile"] = forward_profile(
             lambda **kw: bench_policy(args.model, args.dtype, args.device, backbone, **kw)
         )
+    if "presets" in args.what:
+        from lerobot_cotinyvla.bench.training_presets import training_presets
+
+        report["training_presets"] = training_presets(backbone, measure=True)
+    if "input" in args.what:
+        from lerobot_cotinyvla.bench.input_pipeline import input_pipeline_benchmark, write_video_dataset
+
+        dataset = write_video_dataset(Path(tempfile.mkdtemp()) / "video_dataset")
+        report["input_pipeline"] = input_pipeline_benchmark(backbone, dataset, device=args.device)
     name = args.name or f"{args.model}_{args.dtype}_{args.device}"
     for path in write_report(report, Path(args.out), name):
         print(path)

@@ -12,6 +12,7 @@ ranges; a test keeps the two in step.
 from __future__ import annotations
 
 import os
+import warnings
 
 import torch
 import transformers
@@ -35,6 +36,9 @@ def untested_versions(installed: dict[str, str]) -> list[str]:
 
 
 def require_tested_versions() -> None:
+    # PEFT (LeRobot's `--peft.*`) warns on import that it will drop transformers < 5.6; this package
+    # pins 5.5 on purpose (above), so the warning is not the user's to act on.
+    warnings.filterwarnings("ignore", message="Support for Transformers < 5.6 is deprecated", category=FutureWarning)
     problems = untested_versions({"torch": torch.__version__.split("+")[0], "transformers": transformers.__version__})
     if problems and os.environ.get(ALLOW_UNTESTED) != "1":
         pins = " ".join(f"'{name}{tested}'" for name, tested in TESTED_VERSIONS.items())

@@ -86,6 +86,16 @@ def markdown(report: dict) -> str:
             for row in profile
         ]
         lines += [""] + table(["input (third+wrist)", "tokens", "forward ms", "relative to 8+8", "peak GiB"], rows)
+    presets = report.get("training_presets")
+    if presets:
+        from lerobot_cotinyvla.bench.training_presets import presets_markdown
+
+        lines += ["", "Training presets of the full-size model:", "", presets_markdown(presets).rstrip()]
+    pipeline = report.get("input_pipeline")
+    if pipeline:
+        from lerobot_cotinyvla.bench.input_pipeline import input_pipeline_markdown
+
+        lines += ["", "Training input pipeline:", "", input_pipeline_markdown(pipeline).rstrip()]
     return "\n".join(lines) + "\n"
 
 

@@ -234,8 +234,10 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             pretrained_name_or_path, config=config, strict=strict, backbone_dir=backbone_dir, **kwargs
         )
         # A lerobot-train checkpoint (checkpoints/NNNNNN/pretrained_model) keeps its step beside it; a
-        # resumed run continues the paraphrase draws from there.
-        step_file = path.parent / TRAINING_STATE_DIR / TRAINING_STEP
+        # resumed run continues the paraphrase draws from there. A PEFT adapter's checkpoint is loaded
+        # on its base (this path) with the adapter's config: its step is beside the adapter.
+        checkpoint = Path(config.pretrained_path) if config.use_peft and config.pretrained_path else path
+        step_file = checkpoint.parent / TRAINING_STATE_DIR / TRAINING_STEP
         if step_file.is_file():
             policy.training_streams.step = int(json.loads(step_file.read_text())["step"])
         return policy
