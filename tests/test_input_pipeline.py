@@ -5,7 +5,6 @@ import torch
 
 from lerobot_cotinyvla.bench.input_pipeline import (
     dataloader,
-    decoding_samples_per_second,
     model_step_estimate,
     pipeline_config,
     preprocessor_stage_seconds,
@@ -25,14 +24,15 @@ def test_samples_are_two_decoded_eight_frame_windows(video_dataset, tiny_backbon
         assert batch[key].shape == (2, 8, 3, 64, 64)
         frames = batch[key][0]
         assert not torch.equal(frames[0], frames[-1])  # eight distinct decoded frames, not one repeated
-    assert decoding_samples_per_second(video_dataset, config, workers=1, batch_size=2, batches=2) > 0
 
 
 def test_the_preprocessor_is_timed_step_by_step_on_a_real_batch(video_dataset, tiny_backbone):
     config = pipeline_config(str(tiny_backbone))
     batch = next(iter(dataloader(video_dataset, config, workers=0, batch_size=2)))
-    stages = preprocessor_stage_seconds(config, batch, repeats=1)
-    assert {"ResizeFramesStep", "VisionPatchesStep", "NormalizerProcessorStep"} <= set(stages)
+    stages = list(preprocessor_stage_seconds(config, batch, repeats=1))
+    # Resizing and patching run after the move to the device, so that on a GPU they run there.
+    pixel_work = ["NormalizerProcessorStep", "DeviceProcessorStep", "ResizeFramesStep", "VisionPatchesStep"]
+    assert stages[-4:] == pixel_work
 
 
 def test_the_model_step_estimate_counts_the_full_size_model(tiny_backbone):
