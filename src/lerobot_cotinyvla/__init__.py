@@ -12,6 +12,7 @@ from lerobot_cotinyvla.versions import require_tested_versions
 require_tested_versions()
 
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv  # noqa: E402
+from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv  # noqa: E402
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 
-__all__ = ["CoTinyVLAConfig", "CoTinyVLALiberoEnv"]
+__all__ = ["CoTinyVLAConfig", "CoTinyVLALiberoEnv", "CoTinyVLARobustLiberoEnv"]

@@ -3,8 +3,9 @@
 `--env.type=cotinyvla_libero --env.records_dir=DIR` appends one JSON line to `DIR/episodes.jsonl`
 as each episode ends (flushed and synced, so a crashed run keeps every finished episode):
 
-- the episode: suite, task id and text, episode index (its position in `eval_info.json`'s
-  `successes` of the task), init-state index, seed, success, steps;
+- the episode: suite (lerobot-eval's task group), task id and text, episode index (its position in
+  `eval_info.json`'s `successes` of the task), init-state index, seed, success, steps, and in the
+  robustness suite the perturbation (axis, level, what was changed);
 - per chunk a CoTinyVLA policy computed: the env step, the THINK (raw and its parsed slots, or null
   where it does not parse), the gripper state measured from the fingers' gap at that step, the
   truncated / malformed flags, latency and stage times; the episode's PLAN once.
@@ -46,6 +47,7 @@ class EpisodeOutcome:
     seed: int | None
     success: bool
     steps: int
+    perturbation: dict | None = None  # the robustness suite's axis, level and what they changed
 
 
 class EpisodeRecorder:

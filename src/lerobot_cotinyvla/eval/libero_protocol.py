@@ -88,21 +88,31 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
         envs = {}
         for suite_name in [name.strip() for name in self.task.split(",") if name.strip()]:
             suite = _get_suite(suite_name)
-            envs[suite_name] = {}
-            for task_id in _select_task_ids(len(suite.tasks), self.task_ids):
-                factories = [
-                    freeze_after_episode_end(
-                        partial(self.make_sub_env, suite, suite_name, task_id, slot, n_envs, recorder)
-                    )
-                    for slot in range(n_envs)
-                ]
-                envs[suite_name][task_id] = vector_env(factories, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+            task_ids = _select_task_ids(len(suite.tasks), self.task_ids)
+            for group, group_kwargs in self.task_groups(suite_name):
+                envs[group] = {}
+                for task_id in task_ids:
+                    make = partial(self.make_sub_env, suite, suite_name, task_id, n_envs=n_envs, recorder=recorder)
+                    factories = [
+                        freeze_after_episode_end(partial(make, slot=slot, group=group, group_kwargs=group_kwargs))
+                        for slot in range(n_envs)
+                    ]
+                    envs[group][task_id] = vector_env(factories, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
         return envs
 
-    def make_sub_env(self, suite, suite_name: str, task_id: int, slot: int, n_envs: int, recorder) -> gym.Env:
+    def task_groups(self, suite_name: str) -> list[tuple[str, dict]]:
+        """lerobot-eval's task groups of a suite (the suite itself here) and what their sub-envs are given."""
+        return [(suite_name, {})]
+
+    def sub_env_class(self) -> type[gym.Env]:
+        return protocol_env_class()
+
+    def make_sub_env(
+        self, suite, suite_name: str, task_id: int, slot: int, n_envs: int, recorder, group: str, group_kwargs: dict
+    ) -> gym.Env:
         kwargs = dict(self.gym_kwargs)
         kwargs.pop("task_ids", None)
-        return protocol_env_class()(
+        return self.sub_env_class()(
             task_suite=suite,
             task_id=task_id,
             task_suite_name=suite_name,
@@ -114,6 +124,8 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
             control_mode=self.control_mode,
             camera_name_mapping=self.camera_name_mapping,
             recorder=recorder,
+            task_group=group,
+            **group_kwargs,
             **kwargs,
         )
 
@@ -126,9 +138,10 @@ def protocol_env_class() -> type[gym.Env]:
     class ProtocolLiberoEnv(LiberoEnv):
         """Sub-env ``slot`` of a batch of ``n_envs``: its r-th episode is episode r * n_envs + slot."""
 
-        def __init__(self, *args, recorder: EpisodeRecorder | None = None, **kwargs):
+        def __init__(self, *args, recorder: EpisodeRecorder | None = None, task_group: str | None = None, **kwargs):
             super().__init__(*args, **kwargs)
             self.suite_name = kwargs["task_suite_name"]
+            self.task_group = task_group or self.suite_name  # what lerobot-eval and the records file it under
             self.slot, self.n_envs = self.episode_index, self._reset_stride
             self.metadata = {**self.metadata, "render_fps": self.control_freq}
             self.recorder = recorder
@@ -147,7 +160,7 @@ def protocol_env_class() -> type[gym.Env]:
             self.seed_used = (
                 None if seed is None else episode_seed(seed - self.episode, self.suite_name, self.task_id, self.episode)
             )
-            observation, info = super().reset(seed=self.seed_used, **kwargs)
+            observation, info = self.reset_scene(self.seed_used)
             self.steps = 0
             if self.recorder is not None:
                 self.recorder.start_episode(self.slot)
@@ -168,13 +181,17 @@ def protocol_env_class() -> type[gym.Env]:
                     self.frames = None
             return observation, reward, terminated, truncated, info
 
+        def reset_scene(self, seed: int | None) -> tuple[dict, dict]:
+            """LeRobot's reset: the episode's init state, settled."""
+            return super().reset(seed=seed)
+
         @property
         def init_state(self) -> int:
             return self.episode % len(self._init_states) if self._init_states is not None else -1
 
         def outcome(self, success: bool) -> EpisodeOutcome:
             return EpisodeOutcome(
-                suite=self.suite_name,
+                suite=self.task_group,
                 task_id=self.task_id,
                 task=self.task_description,
                 episode=self.episode,

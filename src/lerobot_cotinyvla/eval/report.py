@@ -32,8 +32,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, read_records
+from lerobot_cotinyvla.eval.perturbations import parse_task_group
 from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency, reasoning_consistency
-from lerobot_cotinyvla.eval.report_axes import AXES, AxisRow, PlusMargin, axis_rows, plus_baselines, plus_margins
+from lerobot_cotinyvla.eval.report_axes import (
+    AXES,
+    LIBERO_PLUS,
+    OFFLINE_SUITE,
+    AxisRow,
+    PlusMargin,
+    axis_rows,
+    plus_baselines,
+    plus_margins,
+)
 from lerobot_cotinyvla.eval.report_speed import SpeedPoint, read_forward_profile, speed_points
 from lerobot_cotinyvla.eval.statistics import (
     difference_interval,
@@ -57,8 +67,9 @@ class Episode:
     task_id: int
     index: int  # position in the task's `successes`: the init state with --eval.batch_size=1
     success: bool
-    axis: str | None = None  # LIBERO-Plus: the task's perturbation axis and difficulty level (merged shards)
+    axis: str | None = None  # the task's perturbation axis and difficulty level, in runs that have them
     level: int | None = None
+    benchmark: str | None = None  # LIBERO_PLUS (merged shards) or OFFLINE_SUITE (`cotinyvla_libero_robust`)
 
 
 @dataclass(frozen=True)
@@ -93,8 +104,8 @@ def load_run(path: str | Path) -> EvalRun:
         if (suite, task_id) in seen:
             raise ValueError(f"{file}: per_task[{position}]: task {suite} {task_id} is listed twice")
         seen.add((suite, task_id))
-        axis, level = _perturbation(task, f"{file}: per_task[{position}]")
-        episodes += [Episode(suite, task_id, index, success, axis, level) for index, success in enumerate(successes)]
+        tags = _perturbation(task, suite, f"{file}: per_task[{position}]")
+        episodes += [Episode(suite, task_id, index, success, *tags) for index, success in enumerate(successes)]
     _check_aggregates(file, info, episodes)
     return EvalRun(str(path), file, tuple(episodes), _joined_records(file.parent / RECORDS_FOLDER, episodes))
 
@@ -158,16 +169,21 @@ def _task_fields(task: object, where: str) -> tuple[str, int, list[bool]]:
     return suite, task_id, successes
 
 
-def _perturbation(task: dict, where: str) -> tuple[str | None, int | None]:
+def _perturbation(task: dict, group: str, where: str) -> tuple[str | None, int | None, str | None]:
+    """(axis, level, benchmark): LIBERO-Plus's tag of a merged task, or the offline suite's task group name."""
     perturbation = task.get("perturbation")
     if perturbation is None:
-        return None, None
+        try:
+            cell = parse_task_group(group)
+        except ValueError as error:
+            raise ValueError(f"{where}.task_group: {error}") from None
+        return (None, None, None) if cell is None else (cell[1].axis, cell[1].level, OFFLINE_SUITE)
     axis, level = (perturbation.get("axis"), perturbation.get("level")) if isinstance(perturbation, dict) else (0, 0)
     if axis not in AXES or not (level is None or level in range(1, 6)):
         raise ValueError(
             f"{where}.perturbation: expected an axis of {AXES} and a level 1-5 or null, got {perturbation!r:.80}"
         )
-    return axis, level
+    return axis, level, LIBERO_PLUS
 
 
 def _check_aggregates(file: Path, info: dict, episodes: list[Episode]) -> None:
@@ -322,7 +338,7 @@ class Report:
     margins: list[Margin]
     paired: PairedComparison | None
     consistency: list[ReasoningConsistency]
-    axes: list[AxisRow]  # LIBERO-Plus runs only
+    axes: list[AxisRow]  # LIBERO-Plus and offline-suite runs only
     plus_margins: list[PlusMargin]
     speed: list[SpeedPoint]  # runs placed at their input configuration's forward time
 
@@ -350,7 +366,7 @@ def build_report(
     chosen = libero_baselines(baselines)
     rows = [row for run in runs for row in success_rows(run)]
     axes = [row for run in runs for row in axis_rows(run)]
-    # A LIBERO-Plus run is compared with the LIBERO-Plus tables, not with standard LIBERO's.
+    # A perturbed run is compared with the LIBERO-Plus tables (LIBERO-Plus runs only), not with standard LIBERO's.
     plus_runs = {row.run for row in axes}
     standard = margins([r for r in rows if r.run not in plus_runs], chosen)
     speed = []

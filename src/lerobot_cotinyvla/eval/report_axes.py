@@ -1,11 +1,13 @@
-"""LIBERO-Plus in `cotinyvla report`: success per perturbation axis and difficulty level, margins over the paper's
+"""Perturbed runs in `cotinyvla report`: success per perturbation axis and difficulty level, margins over the paper's
 LIBERO-Plus tables.
 
 A run carries axes when its `eval_info.json` was merged from LIBERO-Plus shards (`libero_plus.merge_shards` tags
-every task with its axis and level). Its suite totals are compared with the published LIBERO-Plus methods, whose
-success counts the paper reconstructs (Table ``tab:wilson``), so each margin has the same unpooled interval as the
-paper's ``tab:margins``; per-axis rates are printed beside the baselines' without an interval, as the baselines
-publish percentages only.
+every task with its axis and level), or when it ran the offline robustness suite (`robustness_suite.py`: one task
+group per axis and level, and the stock task as level 0). A LIBERO-Plus run's suite totals are compared with the
+published LIBERO-Plus methods, whose success counts the paper reconstructs (Table ``tab:wilson``), so each margin
+has the same unpooled interval as the paper's ``tab:margins``; per-axis rates are printed beside the baselines'
+without an interval, as the baselines publish percentages only. The offline suite's rows have no baselines: its
+numbers are not LIBERO-Plus numbers.
 """
 
 from __future__ import annotations
@@ -20,13 +22,16 @@ if TYPE_CHECKING:  # report imports this module; the types are only for reading
 
 AXES = tuple(load_published_results()["libero_plus"]["axes"])  # the paper's column order
 TOTAL = "total"
+STOCK = "stock"  # the offline suite's level 0: the unperturbed task, shared by every axis
+LIBERO_PLUS, OFFLINE_SUITE = "libero_plus", "offline_suite"
 
 
 @dataclass(frozen=True)
 class AxisRow:
+    benchmark: str  # LIBERO_PLUS or OFFLINE_SUITE
     run: str
     suite: str
-    axis: str  # one of AXES, or TOTAL
+    axis: str  # one of AXES, TOTAL (every perturbed episode), or STOCK (the offline suite's level 0)
     level: int | None  # None: every level of the axis
     successes: int
     episodes: int
@@ -58,26 +63,36 @@ def plus_baselines() -> list[PlusBaseline]:
 
 
 def axis_rows(run: EvalRun) -> list[AxisRow]:
-    """Per suite: each axis over its levels, then per level, then the suite's total; () for untagged runs."""
-    tagged = [e for e in run.episodes if e.axis is not None]
+    """Per benchmark and suite: the stock task (offline suite), each axis over its levels, then per level, then the
+    total over the perturbed episodes; () for untagged runs."""
     rows = []
-    for suite in dict.fromkeys(e.suite for e in tagged):
-        in_suite = [e for e in tagged if e.suite == suite]
-        for axis in AXES:
-            on_axis = [e for e in in_suite if e.axis == axis]
-            if not on_axis:
-                continue
-            rows.append(_row(run.name, suite, axis, None, on_axis))
-            for level in sorted({e.level for e in on_axis if e.level is not None}):
-                rows.append(_row(run.name, suite, axis, level, [e for e in on_axis if e.level == level]))
-        rows.append(_row(run.name, suite, TOTAL, None, in_suite))
+    for benchmark in (LIBERO_PLUS, OFFLINE_SUITE):
+        tagged = [e for e in run.episodes if e.benchmark == benchmark]
+        by_suite: dict[str, list[Episode]] = {}
+        for e in tagged:  # an offline task group is "<suite>@<axis>-<level>"
+            by_suite.setdefault(e.suite.split("@")[0], []).append(e)
+        for suite, in_suite in by_suite.items():
+            stock = [e for e in in_suite if e.axis == STOCK]
+            if stock:
+                rows.append(_row(benchmark, run.name, suite, STOCK, 0, stock))
+            perturbed = [e for e in in_suite if e.axis != STOCK]
+            for axis in AXES:
+                on_axis = [e for e in perturbed if e.axis == axis]
+                if not on_axis:
+                    continue
+                rows.append(_row(benchmark, run.name, suite, axis, None, on_axis))
+                for level in sorted({e.level for e in on_axis if e.level is not None}):
+                    rows.append(_row(benchmark, run.name, suite, axis, level, [e for e in on_axis if e.level == level]))
+            if perturbed:
+                rows.append(_row(benchmark, run.name, suite, TOTAL, None, perturbed))
     return rows
 
 
-def _row(run: str, suite: str, axis: str, level: int | None, episodes: list[Episode]) -> AxisRow:
+def _row(benchmark: str, run: str, suite: str, axis: str, level: int | None, episodes: list[Episode]) -> AxisRow:
     successes = sum(e.success for e in episodes)
     low, high = wilson_interval(successes, len(episodes))
     return AxisRow(
+        benchmark,
         run,
         suite,
         axis,
@@ -89,9 +104,10 @@ def _row(run: str, suite: str, axis: str, level: int | None, episodes: list[Epis
 
 
 def plus_margins(rows: list[AxisRow], baselines: list[PlusBaseline]) -> list[PlusMargin]:
-    """Each run's suite total minus each baseline's, with the unpooled normal 95% interval on the counts."""
+    """Each LIBERO-Plus run's suite total minus each baseline's, with the unpooled normal 95% interval on the counts
+    (the offline suite's totals are not LIBERO-Plus numbers and get no margin)."""
     margins = []
-    for row in (r for r in rows if r.axis == TOTAL):
+    for row in (r for r in rows if r.axis == TOTAL and r.benchmark == LIBERO_PLUS):
         for baseline in baselines:
             published = baseline.suites.get(row.suite)
             if published is None:

@@ -19,11 +19,21 @@ from lerobot_cotinyvla.eval.report import (
     Report,
     SuccessRow,
 )
-from lerobot_cotinyvla.eval.report_axes import AXES, TOTAL, AxisRow, PlusMargin, plus_baselines
+from lerobot_cotinyvla.eval.report_axes import (
+    AXES,
+    LIBERO_PLUS,
+    OFFLINE_SUITE,
+    STOCK,
+    TOTAL,
+    AxisRow,
+    PlusMargin,
+    plus_baselines,
+)
 from lerobot_cotinyvla.eval.report_plots import axis_radar, level_chart, speed_chart, success_chart
 
 REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
-LIBERO_PLUS_FILES = ("axes_radar.png", "success_vs_level.png")
+RADAR_FILE, LEVEL_FILE = "axes_radar.png", "success_vs_level.png"
+LIBERO_PLUS_FILES = (RADAR_FILE, LEVEL_FILE)  # an offline-suite run gets the level chart only
 SPEED_FILE = "accuracy_vs_forward_time.png"
 
 
@@ -38,9 +48,13 @@ def write_report(report: Report, out: str | Path) -> list[Path]:
         success_chart(report.rows, report.baselines),
     ]
     paths = [out / name for name in REPORT_FILES]
-    if report.axes:  # LIBERO-Plus: the paper's radar and success against difficulty level
-        contents += [axis_radar(report.axes, plus_baselines()), level_chart(report.axes)]
-        paths += [out / name for name in LIBERO_PLUS_FILES]
+    plus = [row for row in report.axes if row.benchmark == LIBERO_PLUS]
+    if plus:  # the paper's radar, against the published LIBERO-Plus methods
+        contents.append(axis_radar(plus, plus_baselines()))
+        paths.append(out / RADAR_FILE)
+    if report.axes:  # success against difficulty level, LIBERO-Plus and offline-suite runs alike
+        contents.append(level_chart(report.axes))
+        paths.append(out / LEVEL_FILE)
     if report.speed:
         contents.append(speed_chart(report.speed))
         paths.append(out / SPEED_FILE)
@@ -79,7 +93,7 @@ def report_json(report: Report) -> dict:
         "baselines": [asdict(b) for b in report.baselines],
         "margins": [asdict(m) for m in report.margins],
         "paired": asdict(report.paired) if report.paired else None,
-        "libero_plus_axes": [asdict(row) for row in report.axes],
+        "axes": [asdict(row) for row in report.axes],
         "libero_plus_margins": [asdict(m) for m in report.plus_margins],
         "accuracy_vs_forward_time": [asdict(p) for p in report.speed],
         "reasoning_consistency": [{**asdict(c), "regression_rate": c.regression_rate} for c in report.consistency],
@@ -147,8 +161,12 @@ def report_markdown(report: Report) -> str:
             ],
         )
         lines += ["", "b: episodes the reference solved and the intervention failed; c: the reverse."]
-    if report.axes:
-        lines += _libero_plus_markdown(report.axes, report.plus_margins)
+    plus = [row for row in report.axes if row.benchmark == LIBERO_PLUS]
+    if plus:
+        lines += _libero_plus_markdown(plus, report.plus_margins)
+    offline = [row for row in report.axes if row.benchmark == OFFLINE_SUITE]
+    if offline:
+        lines += _offline_suite_markdown(offline)
     if report.speed:
         lines += ["", "## Accuracy against forward time", ""] + _table(
             ["run", "input (third+wrist frames)", "tokens", "forward ms", "success %", "Wilson 95%"],
@@ -201,6 +219,36 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def _interval(row: SuccessRow) -> str:
     return f"[{row.wilson_low:.1f}, {row.wilson_high:.1f}]"
+
+
+def _offline_suite_markdown(rows: list[AxisRow]) -> list[str]:
+    """Per run and suite, success per axis and level, the stock task as level 0."""
+    lines = [
+        "",
+        "## Offline robustness suite: success per perturbation axis and level",
+        "",
+        "Stock LIBERO perturbed in place (`--env.type=cotinyvla_libero_robust`); its axes follow LIBERO-Plus's, "
+        "its numbers are not LIBERO-Plus numbers. Success % [Wilson 95%] (episodes).",
+    ]
+    for run, suite in dict.fromkeys((r.run, r.suite) for r in rows):
+        mine = {(r.axis, r.level): r for r in rows if r.run == run and r.suite == suite}
+        levels = sorted({level for (axis, level) in mine if level is not None and axis != STOCK})
+        stock = mine.get((STOCK, 0))
+        cell = _rate_with_interval
+        table = [
+            [axis, cell(stock), *(cell(mine.get((axis, level))) for level in levels), cell(mine[axis, None])]
+            for axis in AXES
+            if (axis, None) in mine
+        ]
+        if (TOTAL, None) in mine:
+            table.append([TOTAL, cell(stock), *("" for _ in levels), cell(mine[TOTAL, None])])
+        header = ["axis", "level 0 (stock)", *(f"level {level}" for level in levels), "all levels"]
+        lines += ["", f"### {run}: {suite}", ""] + _table(header, table)
+    return lines
+
+
+def _rate_with_interval(row: AxisRow | None) -> str:
+    return "" if row is None else f"{row.rate:.1f} [{row.wilson_low:.1f}, {row.wilson_high:.1f}] ({row.episodes})"
 
 
 def _libero_plus_markdown(rows: list[AxisRow], margins: list[PlusMargin]) -> list[str]:

@@ -104,20 +104,25 @@ def axis_radar(rows: list[AxisRow], baselines: list[PlusBaseline]) -> bytes:
 
 
 def level_chart(rows: list[AxisRow]) -> bytes:
-    """PNG: per run and suite, success % against difficulty level, one line per axis."""
-    panels = list(dict.fromkeys((r.run, r.suite) for r in rows))
+    """PNG: per benchmark, run and suite, success % against difficulty level, one line per axis (from the stock
+    task's level 0 in the offline suite)."""
+    from lerobot_cotinyvla.eval.report_axes import OFFLINE_SUITE, STOCK
+
+    panels = list(dict.fromkeys((r.benchmark, r.run, r.suite) for r in rows))
     figure = Figure(figsize=(4.2 * len(panels), 3.4), layout="constrained")
     FigureCanvasAgg(figure)
-    for axes, (run, suite) in zip(figure.subplots(1, len(panels), squeeze=False)[0], panels, strict=True):
-        mine = [r for r in rows if r.run == run and r.suite == suite and r.level is not None]
-        for axis in dict.fromkeys(r.axis for r in mine):
-            points = sorted((r.level, r.rate) for r in mine if r.axis == axis)
+    for axes, (benchmark, run, suite) in zip(figure.subplots(1, len(panels), squeeze=False)[0], panels, strict=True):
+        mine = [r for r in rows if (r.benchmark, r.run, r.suite) == (benchmark, run, suite) and r.level is not None]
+        stock = [(r.level, r.rate) for r in mine if r.axis == STOCK]
+        for axis in dict.fromkeys(r.axis for r in mine if r.axis != STOCK):
+            points = stock + sorted((r.level, r.rate) for r in mine if r.axis == axis)
             axes.plot([p[0] for p in points], [p[1] for p in points], marker="o", label=axis)
-        axes.set_xticks(range(1, 6))
+        axes.set_xticks(range(0 if stock else 1, 6))
         axes.set_ylim(0, 100)
         axes.set_xlabel("difficulty level")
         axes.set_ylabel("success %")
-        axes.set_title(f"{run}: {suite}", fontsize=8)
+        kind = " (offline suite, not LIBERO-Plus)" if benchmark == OFFLINE_SUITE else ""
+        axes.set_title(f"{run}: {suite}{kind}", fontsize=8)
         axes.grid(alpha=0.3)
         axes.legend(fontsize=6)
     return _png(figure)
