@@ -65,3 +65,18 @@ def test_libero_plus_configs_run_every_perturbed_task_once_on_the_papers_budget(
     libero_plus = LiberoPlusEnv(**env)
     assert (libero_plus.task, libero_plus.episode_length, libero_plus.task_ids) == (f"libero_{suite}", budget, None)
     assert config["eval"]["n_episodes"] == 1 and config["seed"] == 7
+
+
+@pytest.mark.parametrize(("suite", "budget"), [("spatial", 220), ("object", 280), ("goal", 300), ("10", 520)])
+def test_robustness_configs_run_every_cell_of_the_offline_suite_on_the_papers_budget(suite, budget):
+    from lerobot_cotinyvla.eval.robustness_suite import ENV_TYPE as ROBUST_ENV_TYPE
+    from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv
+
+    config = yaml.safe_load((CONFIGS / "env" / f"robustness_{suite}.yaml").read_text())
+    env = config["env"]
+    assert env.pop("type") == ROBUST_ENV_TYPE
+    robust = CoTinyVLARobustLiberoEnv(**env)
+    groups = [group for group, _ in robust.task_groups(robust.task)]
+    assert len(groups) == 1 + 7 * 5 and groups[0] == f"libero_{suite}@stock-0"
+    assert robust.episode_length == budget and (robust.observation_height, robust.observation_width) == (256, 256)
+    assert config["eval"]["n_episodes"] == 10 and config["seed"] == 7

@@ -211,3 +211,19 @@ def test_lerobot_eval_runs_two_axes_and_the_report_tables_them(libero_policy, tm
     markdown = report_markdown(report)
     assert "## Offline robustness suite" in markdown and "not LIBERO-Plus numbers" in markdown
     assert CONTROL.task_group("libero_spatial") in markdown  # lerobot-eval's per-cell rows in the suite table
+
+
+def test_the_picture_grid_shows_each_cells_first_frame_and_never_replaces_a_file(tmp_path):
+    from lerobot_cotinyvla.eval.robustness_grid import cell_frames, write_robustness_grid
+
+    frames = cell_frames("libero_spatial", 0, ("noise",), (2,), size=48)
+    assert set(frames) == {CONTROL, Cell("noise", 2)}
+    (stock, text), (noisy, noisy_text) = frames[CONTROL], frames[Cell("noise", 2)]
+    assert stock.shape == (48, 48, 3) and text == noisy_text and mean_change(noisy.astype(float), stock) > 1
+    mine = tmp_path / "grid.png"
+    mine.write_bytes(b"the user's picture")
+    with pytest.raises(FileExistsError, match="grid.png exists"):
+        write_robustness_grid(mine, axes=("noise",), levels=(2,), size=48)
+    assert mine.read_bytes() == b"the user's picture"
+    with pytest.raises(ValueError, match="--levels: expected levels 1-5"):
+        write_robustness_grid(tmp_path / "other.png", levels=(0, 6))

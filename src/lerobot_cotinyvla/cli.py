@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+LIBERO_SUITE_CHOICES = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+
 
 def _tiny_backbone(args: argparse.Namespace) -> None:
     from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
@@ -311,12 +313,21 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--private", action="store_true", help="create the repo private")
     parser.set_defaults(run=_push)
 
+    parser = subcommands.add_parser(
+        "robustness-grid", help="one third-person frame per axis and level of the offline robustness suite (PNG)"
+    )
+    parser.add_argument("--out", required=True, help="the .png to write (an existing file is refused)")
+    parser.add_argument("--suite", default="libero_spatial", choices=LIBERO_SUITE_CHOICES)
+    parser.add_argument("--task-id", type=int, default=0)
+    parser.add_argument("--axes", default="all", help="'all' or a comma list of axes (rows)")
+    parser.add_argument("--levels", default="1,3,5", help="comma list of levels 1-5 (columns after the stock frame)")
+    parser.add_argument("--size", type=int, default=128, help="render size in pixels")
+    parser.set_defaults(run=_robustness_grid)
+
     parser = subcommands.add_parser("libero-plus", help="LIBERO-Plus: shard configs for lerobot-eval, merge of shards")
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     shards = actions.add_parser("shards", help="one lerobot-eval config file per task-id range of a suite")
-    shards.add_argument(
-        "--suite", required=True, choices=["libero_spatial", "libero_object", "libero_goal", "libero_10"]
-    )
+    shards.add_argument("--suite", required=True, choices=LIBERO_SUITE_CHOICES)
     shards.add_argument("--shards", type=int, required=True, help="number of task-id ranges (processes or machines)")
     shards.add_argument("--out", required=True, help="folder for the shard configs (existing files are refused)")
     shards.add_argument("--image-size", type=int, default=256, help="render size (your training data's)")
@@ -326,6 +337,18 @@ def _add_commands(subcommands) -> None:
     for action in (shards, merge):
         action.add_argument("--metadata", help="LIBERO-plus's task_classification.json (default: the installed one)")
     parser.set_defaults(run=_libero_plus)
+
+
+def _robustness_grid(args: argparse.Namespace) -> None:
+    from lerobot_cotinyvla.eval.perturbations import AXES
+    from lerobot_cotinyvla.eval.robustness_grid import write_robustness_grid
+
+    axes = AXES if args.axes == "all" else tuple(a.strip() for a in args.axes.split(",") if a.strip())
+    try:
+        levels = tuple(int(v) for v in args.levels.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"--levels: expected a comma list of levels 1-5, got {args.levels!r}") from None
+    print(write_robustness_grid(args.out, args.suite, args.task_id, axes, levels, args.size))
 
 
 def _push(args: argparse.Namespace) -> None:

@@ -121,6 +121,11 @@ def model_card(
         ),
         "    cotinyvla report outputs/eval/* --out outputs/report",
         "",
+        "Robustness on stock LIBERO, seven perturbation axes x five levels (not LIBERO-Plus numbers):",
+        "",
+        f"    lerobot-eval --config_path=configs/env/robustness_spatial.yaml --policy.path={repo_id} "
+        "--output_dir=outputs/robust/spatial --env.records_dir=outputs/robust/spatial/records",
+        "",
         "From Python:",
         "",
         "    from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy",

@@ -1,0 +1,111 @@
+"""`cotinyvla robustness-grid`: one third-person frame per axis and level of the offline suite, as one picture.
+
+Each frame is the first observation of episode 0 of one task (init state 0, evaluation seed 7) in its cell, exactly
+what a policy sees at the start of that episode in `--env.type=cotinyvla_libero_robust`; the language row shows the
+instruction the policy is given instead, since its image is the stock one.
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_cotinyvla.eval.perturbations import AXES, CONTROL, Cell
+from lerobot_cotinyvla.eval.report_files import replace_atomically
+
+SEED = 7
+
+
+def cell_frames(
+    suite: str, task_id: int, axes: tuple[str, ...], levels: tuple[int, ...], size: int
+) -> dict[Cell, tuple[np.ndarray, str]]:
+    """The upright third-person frame and the instruction of episode 0 in the control cell and every (axis, level)."""
+    from lerobot_cotinyvla.envs.libero import prepare_libero
+    from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv
+
+    prepare_libero()
+    config = CoTinyVLARobustLiberoEnv(
+        task=suite,
+        task_ids=[task_id],
+        observation_height=size,
+        observation_width=size,
+        axis=",".join(axes),
+        level=",".join(str(v) for v in (0, *levels)),
+    )
+    frames = {}
+    for tasks in config.create_envs(n_envs=1).values():
+        env = tasks[task_id].envs[0].unwrapped
+        try:
+            observation, _ = env.reset(seed=SEED)
+            view = env.camera_name_mapping["agentview_image"]
+            frames[env.cell] = (observation["pixels"][view][::-1, ::-1].copy(), env.task_description)
+        finally:
+            env.close()
+    return frames
+
+
+def grid_png(frames: dict[Cell, tuple[np.ndarray, str]], axes: tuple[str, ...], levels: tuple[int, ...]) -> bytes:
+    """PNG: a row per axis, the stock frame then one column per level."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    columns = [CONTROL, *(None for _ in levels)]
+    figure = Figure(figsize=(1.9 * len(columns), 1.9 * len(axes)), layout="constrained")
+    FigureCanvasAgg(figure)
+    panels = figure.subplots(len(axes), len(columns), squeeze=False)
+    for row, axis in enumerate(axes):
+        for column, level in enumerate((0, *levels)):
+            cell = CONTROL if level == 0 else Cell(axis, level)
+            image, instruction = frames[cell]
+            panel = panels[row][column]
+            panel.imshow(image)
+            panel.set_xticks([])
+            panel.set_yticks([])
+            if axis == "language":
+                wrapped = textwrap.fill(instruction, 30)
+                panel.text(
+                    0.5,
+                    0.5,
+                    wrapped,
+                    transform=panel.transAxes,
+                    ha="center",
+                    va="center",
+                    fontsize=4.5,
+                    bbox={"facecolor": "white", "alpha": 0.85, "linewidth": 0},
+                )
+            if row == 0:
+                panel.set_title("stock (level 0)" if level == 0 else f"level {level}", fontsize=8)
+            if column == 0:
+                panel.set_ylabel(axis, fontsize=8)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    return buffer.getvalue()
+
+
+def write_robustness_grid(
+    out: str | Path,
+    suite: str = "libero_spatial",
+    task_id: int = 0,
+    axes: tuple[str, ...] = AXES,
+    levels: tuple[int, ...] = (1, 3, 5),
+    size: int = 128,
+) -> Path:
+    """Render the grid into ``out`` (a new .png file: an existing one is never replaced)."""
+    out = Path(out)
+    if out.suffix != ".png":
+        raise ValueError(f"--out: expected a .png file name, got {out}")
+    if out.exists():
+        raise FileExistsError(f"{out} exists; choose another --out")
+    unknown = [a for a in axes if a not in AXES]
+    if unknown or not axes:
+        raise ValueError(f"--axes: expected some of {', '.join(AXES)}; got {', '.join(axes) or 'none'}")
+    if not levels or any(level not in range(1, 6) for level in levels):
+        raise ValueError(f"--levels: expected levels 1-5; got {levels}")
+    frames = cell_frames(suite, task_id, axes, levels, size)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    replace_atomically(out, grid_png(frames, axes, levels))
+    return out
