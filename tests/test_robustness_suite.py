@@ -20,7 +20,7 @@ from lerobot_cotinyvla.eval.episode_records import read_records
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.eval.perturbations import CONTROL, Cell
 from lerobot_cotinyvla.eval.report import build_report
-from lerobot_cotinyvla.eval.report_axes import OFFLINE_SUITE, STOCK
+from lerobot_cotinyvla.eval.report_axes import AXES, OFFLINE_SUITE, STOCK
 from lerobot_cotinyvla.eval.report_files import report_markdown
 from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv, asset_textures
 
@@ -157,19 +157,19 @@ def test_soft_resets_are_refused():
         CoTinyVLARobustLiberoEnv(**FRAME, axis="camera", level="1", hard_reset=False)
 
 
-def test_lerobot_eval_runs_two_axes_and_the_report_tables_them(libero_policy, tmp_path):
-    *_, folder = libero_policy
+def robust_eval(checkpoint: Path, out: Path, axis: str, level: str) -> dict:
+    """lerobot-eval of ``checkpoint`` over the cells of ``axis`` x ``level`` on libero_spatial task 0: its
+    eval_info.json."""
     prepare_libero()
-    out = tmp_path / "eval"
     command = [
         str(Path(sys.executable).with_name("lerobot-eval")),
-        f"--policy.path={folder}",
+        f"--policy.path={checkpoint}",
         "--policy.device=cpu",
         "--env.type=cotinyvla_libero_robust",
         "--env.task=libero_spatial",
         "--env.task_ids=[0]",
-        "--env.axis=camera,language",
-        "--env.level=0,4",
+        f"--env.axis={axis}",
+        f"--env.level={level}",
         "--env.episode_length=4",
         "--env.observation_height=96",
         "--env.observation_width=96",
@@ -180,10 +180,16 @@ def test_lerobot_eval_runs_two_axes_and_the_report_tables_them(libero_policy, tm
         f"--output_dir={out}",
     ]
     result = subprocess.run(
-        command, capture_output=True, text=True, timeout=900, env=dict(os.environ, HF_HUB_OFFLINE="1")
+        command, capture_output=True, text=True, timeout=1800, env=dict(os.environ, HF_HUB_OFFLINE="1")
     )
     assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
-    info = json.loads((out / "eval_info.json").read_text())
+    return json.loads((out / "eval_info.json").read_text())
+
+
+def test_lerobot_eval_runs_two_axes_and_the_report_tables_them(libero_policy, tmp_path):
+    *_, folder = libero_policy
+    out = tmp_path / "eval"
+    info = robust_eval(folder, out, "camera,language", "0,4")
     groups = ["libero_spatial@stock-0", "libero_spatial@camera-4", "libero_spatial@language-4"]
     assert sorted(info["per_group"]) == sorted(groups)
     records = {r["suite"]: r for r in read_records(out / "records" / "episodes.jsonl")}
@@ -223,7 +229,18 @@ def test_the_picture_grid_shows_each_cells_first_frame_and_never_replaces_a_file
     mine = tmp_path / "grid.png"
     mine.write_bytes(b"the user's picture")
     with pytest.raises(FileExistsError, match="grid.png exists"):
-        write_robustness_grid(mine, axes=("noise",), levels=(2,), size=48)
+        write_robustness_grid(mine, axes="noise", levels="2", size=48)
     assert mine.read_bytes() == b"the user's picture"
-    with pytest.raises(ValueError, match="--levels: expected levels 1-5"):
-        write_robustness_grid(tmp_path / "other.png", levels=(0, 6))
+    with pytest.raises(ValueError, match="--levels: expected a comma list of levels 1-5"):
+        write_robustness_grid(tmp_path / "other.png", levels="0,6")
+    with pytest.raises(ValueError, match="--axes: expected 'all' or a comma list"):
+        write_robustness_grid(tmp_path / "other.png", axes="camera,sound")
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_all_36_cells_and_the_report_has_every_one(libero_policy, tmp_path):
+    *_, folder = libero_policy
+    robust_eval(folder, tmp_path / "eval", "all", "all")
+    report = build_report([str(tmp_path / "eval")])
+    cells = {(row.axis, row.level) for row in report.axes}
+    assert (STOCK, 0) in cells and {(axis, level) for axis in AXES for level in range(1, 6)} <= cells

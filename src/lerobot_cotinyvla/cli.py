@@ -340,41 +340,15 @@ def _add_commands(subcommands) -> None:
 
 
 def _robustness_grid(args: argparse.Namespace) -> None:
-    from lerobot_cotinyvla.eval.perturbations import AXES
     from lerobot_cotinyvla.eval.robustness_grid import write_robustness_grid
 
-    axes = AXES if args.axes == "all" else tuple(a.strip() for a in args.axes.split(",") if a.strip())
-    try:
-        levels = tuple(int(v) for v in args.levels.split(",") if v.strip())
-    except ValueError:
-        raise ValueError(f"--levels: expected a comma list of levels 1-5, got {args.levels!r}") from None
-    print(write_robustness_grid(args.out, args.suite, args.task_id, axes, levels, args.size))
+    print(write_robustness_grid(args.out, args.suite, args.task_id, args.axes, args.levels, args.size))
 
 
 def _push(args: argparse.Namespace) -> None:
-    from pathlib import Path
-
     from lerobot_cotinyvla.policy.hub import push_checkpoint
 
-    dataset_meta = None
-    train_file = Path(args.checkpoint) / "train_config.json"
-    if train_file.is_file():  # the training dataset's size for the card, when it is on this machine
-        import json
-
-        from lerobot.datasets import LeRobotDatasetMetadata
-
-        dataset = json.loads(train_file.read_text()).get("dataset", {})
-        if dataset.get("root") and Path(dataset["root"], "meta", "info.json").is_file():
-            dataset_meta = LeRobotDatasetMetadata(dataset["repo_id"], root=dataset["root"])
-    print(
-        push_checkpoint(
-            args.checkpoint,
-            args.repo_id,
-            report_dir=args.report,
-            dataset_meta=dataset_meta,
-            private=args.private or None,
-        )
-    )
+    print(push_checkpoint(args.checkpoint, args.repo_id, report_dir=args.report, private=args.private or None))
 
 
 def _libero_plus(args: argparse.Namespace) -> None:

@@ -90,21 +90,26 @@ def write_robustness_grid(
     out: str | Path,
     suite: str = "libero_spatial",
     task_id: int = 0,
-    axes: tuple[str, ...] = AXES,
-    levels: tuple[int, ...] = (1, 3, 5),
+    axes: str = "all",
+    levels: str = "1,3,5",
     size: int = 128,
 ) -> Path:
-    """Render the grid into ``out`` (a new .png file: an existing one is never replaced)."""
+    """Render the grid into ``out`` (a new .png file: an existing one is never replaced); ``axes`` and ``levels``
+    are comma lists (rows; columns after the stock frame), as `cotinyvla robustness-grid` takes them."""
     out = Path(out)
     if out.suffix != ".png":
         raise ValueError(f"--out: expected a .png file name, got {out}")
     if out.exists():
         raise FileExistsError(f"{out} exists; choose another --out")
-    unknown = [a for a in axes if a not in AXES]
-    if unknown or not axes:
-        raise ValueError(f"--axes: expected some of {', '.join(AXES)}; got {', '.join(axes) or 'none'}")
+    axes = AXES if axes == "all" else tuple(a.strip() for a in axes.split(",") if a.strip())
+    if not axes or any(a not in AXES for a in axes):
+        raise ValueError(f"--axes: expected 'all' or a comma list of {', '.join(AXES)}; got {','.join(axes)!r}")
+    try:
+        levels = tuple(int(v) for v in levels.split(",") if v.strip())
+    except ValueError:
+        levels = ()
     if not levels or any(level not in range(1, 6) for level in levels):
-        raise ValueError(f"--levels: expected levels 1-5; got {levels}")
+        raise ValueError(f"--levels: expected a comma list of levels 1-5; got {levels or 'none'}")
     frames = cell_frames(suite, task_id, axes, levels, size)
     out.parent.mkdir(parents=True, exist_ok=True)
     replace_atomically(out, grid_png(frames, axes, levels))

@@ -172,7 +172,8 @@ def push_checkpoint(
 ) -> str:
     """Upload every file of ``checkpoint`` (a `pretrained_model` folder) and its card; the repo's URL.
 
-    ``report_dir`` is a `cotinyvla report --out` folder: its `report.md` becomes the card's evaluation.
+    ``report_dir`` is a `cotinyvla report --out` folder: its `report.md` becomes the card's evaluation. Without
+    ``dataset_meta``, the training dataset's size comes from its folder when it is on this machine.
     """
     checkpoint = Path(checkpoint)
     config = check_checkpoint(checkpoint)
@@ -184,6 +185,11 @@ def push_checkpoint(
         report = report_file.read_text()
     train_file = checkpoint / TRAIN_CONFIG_NAME
     train_config = json.loads(train_file.read_text()) if train_file.is_file() else {}
+    dataset = train_config.get("dataset") or {}
+    if dataset_meta is None and dataset.get("root") and Path(dataset["root"], "meta", "info.json").is_file():
+        from lerobot.datasets import LeRobotDatasetMetadata
+
+        dataset_meta = LeRobotDatasetMetadata(dataset["repo_id"], root=dataset["root"])
     card = model_card(
         repo_id, config, train_config, parameter_count(checkpoint / SAFETENSORS_SINGLE_FILE), dataset_meta, report
     )
