@@ -278,6 +278,22 @@ def test_scheduler_warms_up_linearly_over_three_percent_of_the_steps():
     assert rates[29] < 1.0 and rates[30:] == [1.0] * 10
 
 
+def test_the_cosine_decay_falls_from_the_full_rate_after_warmup_to_zero_at_the_last_step(make_config):
+    parameter = torch.nn.Parameter(torch.zeros(1))
+    optimizer = torch.optim.AdamW([parameter], lr=1.0)
+    preset = make_config(scheduler_decay="cosine").get_scheduler_preset()
+    scheduler = preset.build(optimizer, num_training_steps=100)
+    rates = []
+    for _ in range(100):
+        rates.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    assert rates[3] == 1.0 and rates[51] == pytest.approx(0.5, abs=0.02) and rates[99] < 0.01
+    assert rates[3:] == sorted(rates[3:], reverse=True)
+    with pytest.raises(ValueError, match="scheduler_decay: expected one of"):
+        make_config(scheduler_decay="linear")
+
+
 def test_freezing_the_vision_encoder_leaves_it_out_of_the_optimizer(make_config, stats):
     policy, _, _ = build(make_config, stats, freeze_vision_encoder=True)
     trained = {id(p) for group in policy.get_optim_params() for p in group["params"]}

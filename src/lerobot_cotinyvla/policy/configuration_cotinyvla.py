@@ -9,7 +9,7 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
 from lerobot_cotinyvla.policy.inference.interventions import Intervention
-from lerobot_cotinyvla.policy.scheduler import WarmupRatioSchedulerConfig
+from lerobot_cotinyvla.policy.scheduler import DECAYS, WarmupRatioSchedulerConfig
 
 VIEW_CHOICES = ("both", "third", "wrist")
 DTYPE_CHOICES = ("float32", "bfloat16")
@@ -159,11 +159,14 @@ class CoTinyVLAConfig(PreTrainedConfig):
     optimizer_weight_decay: float = 0.01
     optimizer_grad_clip_norm: float = 1.0
     scheduler_warmup_ratio: float = 0.03
+    scheduler_decay: str = "constant"  # after the warmup: constant (the paper says nothing else) or cosine to zero
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.views not in VIEW_CHOICES:
             raise ValueError(f"views: expected one of {VIEW_CHOICES}, got {self.views!r}")
+        if self.scheduler_decay not in DECAYS:
+            raise ValueError(f"scheduler_decay: expected one of {DECAYS}, got {self.scheduler_decay!r}")
         if self.dtype not in DTYPE_CHOICES:
             raise ValueError(f"dtype: expected one of {DTYPE_CHOICES}, got {self.dtype!r}")
         if self.attn_implementation not in ATTENTION_IMPLEMENTATIONS:
@@ -258,7 +261,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
         )
 
     def get_scheduler_preset(self) -> WarmupRatioSchedulerConfig:
-        return WarmupRatioSchedulerConfig(warmup_ratio=self.scheduler_warmup_ratio)
+        return WarmupRatioSchedulerConfig(warmup_ratio=self.scheduler_warmup_ratio, decay=self.scheduler_decay)
 
     def validate_features(self) -> None:
         image_keys = set(self.image_features)
