@@ -53,10 +53,10 @@ def grid_png(frames: dict[Cell, tuple[np.ndarray, str]], axes: tuple[str, ...], 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    columns = [CONTROL, *(None for _ in levels)]
-    figure = Figure(figsize=(1.9 * len(columns), 1.9 * len(axes)), layout="constrained")
+    columns = 1 + len(levels)  # the stock frame, then one per level
+    figure = Figure(figsize=(1.9 * columns, 1.9 * len(axes)), layout="constrained")
     FigureCanvasAgg(figure)
-    panels = figure.subplots(len(axes), len(columns), squeeze=False)
+    panels = figure.subplots(len(axes), columns, squeeze=False)
     for row, axis in enumerate(axes):
         for column, level in enumerate((0, *levels)):
             cell = CONTROL if level == 0 else Cell(axis, level)
