@@ -28,14 +28,14 @@ def test_missing_camera_in_the_batch_mentions_rename_map(make_config, stats):
 
 
 def test_wrong_state_size_is_named(make_config):
-    with pytest.raises(ValueError, match=r"observation.state: expected shape \(8,\).*got \(7,\)"):
-        make_config(input_features=policy_features(state_dim=7)).validate_features()
+    with pytest.raises(ValueError, match=r"observation.state: expected shape \(8,\).*state_dim=8.*got \(7,\)"):
+        make_config(state_dim=8, input_features=policy_features(state_dim=7)).validate_features()
 
 
 def test_wrong_action_size_is_named(make_config):
     from lerobot.configs import FeatureType, PolicyFeature
 
-    config = make_config(output_features={"action": PolicyFeature(FeatureType.ACTION, (6,))})
+    config = make_config(action_dim=7, output_features={"action": PolicyFeature(FeatureType.ACTION, (6,))})
     with pytest.raises(ValueError, match=r"action: expected shape \(7,\).*got \(6,\)"):
         config.validate_features()
 

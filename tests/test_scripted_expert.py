@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lerobot_cotinyvla.data.demos import privileged_state
-from lerobot_cotinyvla.data.scripted_expert import PickPlaceExpert, yaw_error
+from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert, yaw_error
 from lerobot_cotinyvla.envs.libero import make_task_env
 
 needs_libero = pytest.mark.skipif(
@@ -60,3 +60,36 @@ def test_expert_solves_the_wine_bottle_goal_tasks(task_id, layout):
     """The bottle is gripped by the neck: lowered to its middle, the hand lands on the neck and topples it."""
     success, steps = run_expert("libero_goal", task_id, layout=layout)
     assert success, f"libero_goal/{task_id} layout {layout} not solved in {steps} steps"
+
+
+def approach_actions(settings: ExpertSettings) -> tuple[np.ndarray, np.ndarray, Phase, Phase]:
+    """The expert's actions one step before and one step after its phase switch over a bowl, with the hand
+    passing over the grasp point at the hover height from 6 cm away."""
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", settings)
+    bowl = np.array([0.0, 0.0, 0.9])
+    grasp = bowl + expert.grasp_offset
+    actions, phases = [], []
+    for x in np.linspace(0.06, 0.0, 61):  # 1 mm per step, within the phase step limit
+        sim_obs = {"akita_black_bowl_1_pos": bowl, "plate_1_pos": np.array([0.2, 0.0, 0.9])}
+        sim_obs["robot0_eef_pos"] = grasp + [x, 0.0, settings.hover_height]
+        phases.append(expert.phase)
+        actions.append(expert.act(sim_obs))
+    switch = next(i for i, phase in enumerate(phases) if phase is Phase.DOWN_TO_OBJECT)
+    return actions[switch - 1], actions[switch], phases[switch - 1], phases[switch]
+
+
+def test_the_descent_funnel_makes_the_action_continuous_where_the_phase_switches():
+    """A policy cannot see the 1.2 cm tolerance at which the expert switches from 'above' to 'down': with
+    the funnel the commanded height agrees on both sides; moving over first and then down steps it."""
+    before, after, phase_before, phase_after = approach_actions(ExpertSettings())
+    assert (phase_before, phase_after) == (Phase.ABOVE_OBJECT, Phase.DOWN_TO_OBJECT)
+    assert abs(after[2] - before[2]) < 0.05 and before[2] < -0.9  # already going down on the way in
+    before, after, *_ = approach_actions(ExpertSettings(descent_radius=0.0))
+    assert after[2] - before[2] < -0.5
+
+
+def test_the_funnel_lowers_the_goal_as_the_hand_closes_in():
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1")
+    heights = [expert.descent_left(np.array([x, 0.0, 0.0])) for x in (0.08, 0.06, 0.04, 0.02, 0.012, 0.0)]
+    assert heights[0] == heights[1] == 1.0 and heights[-2] == heights[-1] == 0.0
+    assert heights[1] > heights[2] > heights[3] > heights[4]

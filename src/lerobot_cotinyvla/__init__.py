@@ -2,17 +2,24 @@
 
 Subpackages: `policy/` (the LeRobot policy, its network and inference engine), `data/` (expert
 demonstrations, PLAN/THINK annotation, paraphrases, CoT columns), `envs/` (LIBERO set-up and
-`--env.type=cotinyvla_libero`, the paper's evaluation protocol), `eval/` (records, reports),
-`bench/` (`cotinyvla bench`). `reasoning.py` is the PLAN/THINK schema both the policy and the data
-tools speak.
+`--env.type=cotinyvla_kitchen`, Franka Kitchen sub-tasks), `eval/` (`--env.type=cotinyvla_libero`,
+the paper's evaluation protocol, the robustness suite, records, reports), `bench/` (`cotinyvla
+bench`). `reasoning.py` is the PLAN/THINK schema both the policy and the data tools speak.
 """
 
-from lerobot_cotinyvla.versions import require_tested_versions
+import os
+
+# MuJoCo picks its OpenGL platform when it is first imported; the simulators here render offscreen, so
+# headless EGL is the default unless the user chose one.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from lerobot_cotinyvla.versions import require_tested_versions  # noqa: E402
 
 require_tested_versions()
 
+from lerobot_cotinyvla.envs.kitchen import CoTinyVLAKitchenEnv  # noqa: E402
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv  # noqa: E402
 from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv  # noqa: E402
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 
-__all__ = ["CoTinyVLAConfig", "CoTinyVLALiberoEnv", "CoTinyVLARobustLiberoEnv"]
+__all__ = ["CoTinyVLAConfig", "CoTinyVLAKitchenEnv", "CoTinyVLALiberoEnv", "CoTinyVLARobustLiberoEnv"]

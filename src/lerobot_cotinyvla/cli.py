@@ -43,6 +43,7 @@ def _annotate(args: argparse.Namespace) -> None:
 
     from lerobot_cotinyvla.data.annotate import annotate, rule_labeller, teacher_labeller
     from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
+    from lerobot_cotinyvla.envs.kitchen import kitchen_instructions
 
     root = Path(args.root)
     if args.teacher == "http":
@@ -68,7 +69,7 @@ def _annotate(args: argparse.Namespace) -> None:
         paraphrases = table.__getitem__
     else:
         paraphrases = None if args.no_paraphrases else (lambda task: paraphrases_for(task, seed=args.seed))
-    known = None if args.no_paraphrases else set(libero_instructions())
+    known = None if args.no_paraphrases else {*libero_instructions(), *kitchen_instructions()}
     shard = None
     if args.shard:
         try:
@@ -174,10 +175,13 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace a tiny backbone this command wrote there")
     parser.set_defaults(run=_tiny_backbone)
 
-    parser = subcommands.add_parser("demos", help="record scripted-expert LIBERO episodes into a LeRobotDataset")
+    parser = subcommands.add_parser("demos", help="record scripted-expert episodes into a LeRobotDataset")
     parser.add_argument("root", help="new dataset folder")
     parser.add_argument(
-        "--suite", default="all", choices=["all", "libero_spatial", "libero_object", "libero_goal", "libero_10"]
+        "--suite",
+        default="all",
+        choices=["all", "libero_spatial", "libero_object", "libero_goal", "libero_10", "franka_kitchen"],
+        help="all: the four LIBERO suites; franka_kitchen: its scripted sub-tasks (state and actions 9-dim)",
     )
     parser.add_argument("--task-ids", type=int, nargs="+", help="default: every pick-and-place task of the suite")
     parser.add_argument("--episodes-per-task", type=int, default=1)

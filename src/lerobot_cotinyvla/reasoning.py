@@ -51,10 +51,15 @@ def gripper_state_from_gap(gap_m: float) -> GripperState:
 
 
 def gripper_gap_from_state(state: list[float] | tuple[float, ...]) -> float:
-    """Gap between the fingers from the 8-dim LIBERO state (eef pos 3, axis-angle 3, finger qpos 2)."""
-    if len(state) != 8:
-        raise ValueError(f"observation.state: expected 8 values (LIBERO layout), got {len(state)}")
-    return float(state[6]) - float(state[7])
+    """Gap between the fingers from a state vector: LIBERO's 8 values (eef pos 3, axis-angle 3, finger
+    joints at +gap/2 and -gap/2) or Franka Kitchen's 9 (7 arm joints, then each finger's opening)."""
+    if len(state) == 8:
+        return float(state[6]) - float(state[7])
+    if len(state) == 9:
+        return float(state[7]) + float(state[8])
+    raise ValueError(
+        f"observation.state: expected 8 values (LIBERO layout) or 9 (Franka Kitchen layout), got {len(state)}"
+    )
 
 
 class ReasoningFormatError(ValueError):

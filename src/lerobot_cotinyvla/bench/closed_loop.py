@@ -262,4 +262,6 @@ def bench_config(model: str, dtype: str, device: str, backbone: str, **overrides
         max_think_slot_tokens=5,  # random weights run every slot to its cap: about the paper's slot lengths
     )
     fields.update(overrides)
-    return CoTinyVLAConfig(**fields)
+    config = CoTinyVLAConfig(**fields)
+    config.validate_features()  # state_dim / action_dim from the features above
+    return config

@@ -81,8 +81,10 @@ def check_libero_layout(info: dict, root: Path) -> None:
                 f"'{THIRD_PERSON_KEY}' and '{WRIST_KEY}'; rename the dataset's features first"
             )
     state = features.get("observation.state")
-    if state is None or tuple(state["shape"]) != (8,):
-        raise ValueError(f"{root}: 'observation.state' must be LIBERO's 8-dim state, got {state}")
+    if state is None or tuple(state["shape"]) not in ((8,), (9,)):
+        raise ValueError(
+            f"{root}: 'observation.state' must be LIBERO's 8-dim state or Franka Kitchen's 9 joints, got {state}"
+        )
 
 
 def read_episodes(root: Path) -> list[Episode]:
@@ -112,8 +114,8 @@ def check_known_instructions(episodes: list[Episode], known: set[str]) -> None:
     unknown = sorted({e.instruction for e in episodes} - known)
     if unknown:
         raise ValueError(
-            f"task string(s) {unknown} are not among LIBERO's 40 instructions; the paraphrase lexicon covers "
-            "those only (pass --no-paraphrases to annotate PLAN/THINK alone)"
+            f"task string(s) {unknown} are not among LIBERO's 40 instructions or Franka Kitchen's 7; the "
+            "paraphrase lexicon covers those only (pass --no-paraphrases to annotate PLAN/THINK alone)"
         )
 
 

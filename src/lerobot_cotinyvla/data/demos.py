@@ -1,4 +1,4 @@
-"""Recording LIBERO episodes of the scripted expert into a LeRobotDataset v3.
+"""Recording LIBERO (or Franka Kitchen) episodes of the scripted experts into a LeRobotDataset v3.
 
 Frames and state are taken exactly as lerobot-eval hands them to a policy (LeRobot's LIBERO
 observation pipeline: images rotated 180 degrees like the HuggingFaceVLA/libero datasets, state = eef
@@ -14,6 +14,11 @@ wherever the noise took it, and the dataset's `action` column holds the expert's
 label), not the executed one. Without them a policy trained on two
 demonstrations per task learns *when* the expert closes the gripper rather than *where*: it closes on
 schedule above a bowl it has not reached (docs/training.md).
+
+Franka Kitchen episodes (suite `franka_kitchen`, `envs/kitchen.py`) hold the env's observations as
+lerobot-eval receives them (both rendered views, the 9 joint positions) and the Kitchen expert's 9
+joint velocities; episode ``e`` is the env reset with seed ``e``. Kitchen and LIBERO tasks cannot
+share a dataset: their state and action sizes differ.
 """
 
 from __future__ import annotations
@@ -28,8 +33,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS, KitchenExpert
 from lerobot_cotinyvla.data.rule_teacher import plan_units
 from lerobot_cotinyvla.data.scripted_expert import Phase, PickPlaceExpert
+from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS, KitchenTaskEnv
 from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, suite_instructions
 
 THIRD_PERSON_KEY = "observation.images.image"
@@ -54,8 +61,21 @@ def libero_features(image_size: int) -> dict:
     }
 
 
+def kitchen_features(image_size: int) -> dict:
+    image = {"dtype": "image", "shape": (image_size, image_size, 3), "names": ["height", "width", "channel"]}
+    joints = [f"joint{i}" for i in range(1, 8)] + ["finger_right", "finger_left"]
+    return {
+        THIRD_PERSON_KEY: dict(image),
+        WRIST_KEY: dict(image),
+        "observation.state": {"dtype": "float32", "shape": (len(joints),), "names": joints},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": [f"{name}_velocity" for name in joints]},
+    }
+
+
 def expert_task_ids(suite_name: str) -> list[int]:
-    """Tasks of a suite the pick-and-place expert can attempt: one pick-and-place, nothing else."""
+    """Tasks of a suite an expert can attempt: LIBERO's single pick-and-places, Kitchen's scripted sub-tasks."""
+    if suite_name == KITCHEN_SUITE:
+        return [task_id for task_id, (name, _) in enumerate(KITCHEN_TASKS) if name in SCRIPTS]
     ids = []
     for task_id, instruction in enumerate(suite_instructions(suite_name)):
         units = plan_units(instruction)
@@ -121,6 +141,15 @@ def record_demos(
             f"noisy_repeats={noisy_repeats}, action_noise={action_noise}: expected noisy_repeats >= 0 and, "
             "with repeats, 0 < action_noise <= 1 (the noise's standard deviation in the env's action units)"
         )
+    kitchen = {suite == KITCHEN_SUITE for suite, _ in tasks}
+    if len(kitchen) > 1:
+        raise ValueError(
+            f"tasks: {KITCHEN_SUITE} and LIBERO tasks have different state and action sizes; record them into "
+            "separate datasets"
+        )
+    kitchen = kitchen == {True}
+    if kitchen and noisy_repeats:
+        raise ValueError(f"noisy_repeats: {KITCHEN_SUITE} episodes are recorded clean only; got {noisy_repeats}")
     root = Path(root)
     if root.exists():
         raise FileExistsError(f"{root} exists; choose a new dataset folder or remove it")
@@ -130,33 +159,39 @@ def record_demos(
     try:
         dataset = LeRobotDataset.create(
             repo_id=repo_id,
-            fps=LIBERO_FPS,
-            features=libero_features(image_size),
+            fps=KITCHEN_FPS if kitchen else LIBERO_FPS,
+            features=kitchen_features(image_size) if kitchen else libero_features(image_size),
             root=staging,
             robot_type="franka_panda",
             use_videos=False,
         )
         runs = [(init_state, noise) for init_state in range(episodes_per_task) for noise in range(1 + noisy_repeats)]
-        progress = tqdm(total=len(tasks) * len(runs), desc="recording LIBERO demos", unit="episode")
+        progress = tqdm(total=len(tasks) * len(runs), desc="recording demos", unit="episode")
         for suite_name, task_id in tasks:
-            env, env_preprocessor = make_task_env(suite_name, task_id, image_size)
+            if kitchen:
+                env = KitchenTaskEnv(task_id, image_size=image_size, episode_length=max_steps)
+            else:
+                env, env_preprocessor = make_task_env(suite_name, task_id, image_size)
             try:
                 for init_state, repeat in runs:
                     noise = np.random.default_rng([seed, task_id, init_state, repeat]) if repeat else None
-                    results.append(
-                        _record_episode(
-                            dataset,
-                            env,
-                            env_preprocessor,
-                            suite_name,
-                            task_id,
-                            init_state,
-                            max_steps,
-                            keep_failures,
-                            noise_std=action_noise if repeat else 0.0,
-                            noise_rng=noise,
+                    if kitchen:
+                        results.append(_record_kitchen_episode(dataset, env, init_state, keep_failures))
+                    else:
+                        results.append(
+                            _record_episode(
+                                dataset,
+                                env,
+                                env_preprocessor,
+                                suite_name,
+                                task_id,
+                                init_state,
+                                max_steps,
+                                keep_failures,
+                                noise_std=action_noise if repeat else 0.0,
+                                noise_rng=noise,
+                            )
                         )
-                    )
                     progress.update()
                     last = results[-1]
                     progress.write(f"{last.suite}/{last.task_id}: success={last.success} after {last.steps} steps")
@@ -188,6 +223,37 @@ def privileged_state(simulator, target: str) -> dict:
             body = target if target in model.body_names else f"{target}_main"
             state[target] = np.array(data.body_xpos[model.body_name2id(body)])
     return state
+
+
+def _save_or_drop(dataset, kept: bool) -> None:
+    if kept:
+        dataset.save_episode()
+    else:
+        dataset.clear_episode_buffer()
+
+
+def _record_kitchen_episode(dataset, env: KitchenTaskEnv, episode: int, keep_failures: bool) -> EpisodeResult:
+    raw, _ = env.reset(seed=episode)
+    expert = KitchenExpert(env.model, env.data, env.task)
+    success, steps, done = False, 0, False
+    while not done:
+        action = expert.act().astype(np.float32)
+        dataset.add_frame(
+            {
+                THIRD_PERSON_KEY: raw["pixels"]["image"],
+                WRIST_KEY: raw["pixels"]["image2"],
+                "observation.state": raw["agent_pos"].astype(np.float32),
+                "action": action,
+                "task": env.task_description,
+            }
+        )
+        raw, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        success, done = info["is_success"], terminated or truncated
+    _save_or_drop(dataset, success or keep_failures)
+    return EpisodeResult(
+        KITCHEN_SUITE, env.task_id, env.task_description, success, steps, success or keep_failures, episode, 0.0
+    )
 
 
 def _record_episode(
@@ -226,8 +292,5 @@ def _record_episode(
         if terminated:
             break
     kept = success or keep_failures
-    if kept:
-        dataset.save_episode()
-    else:
-        dataset.clear_episode_buffer()
+    _save_or_drop(dataset, kept)
     return EpisodeResult(suite_name, task_id, env.task_description, success, steps, kept, init_state, noise_std)

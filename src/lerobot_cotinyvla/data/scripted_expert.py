@@ -63,6 +63,12 @@ class ExpertSettings:
     place_height: float = 0.03
     basket_drop_height: float = 0.10
     position_tolerance: float = 0.012
+    # The descent starts while the gripper (or the held object) is still closing in over its end point: the goal
+    # height falls linearly from the hover/carry height to the end height as the horizontal error falls from
+    # `position_tolerance + descent_radius` to `position_tolerance`. The action is then a continuous function of
+    # the state where the phase switches, which a policy can fit; 0 moves over first and then down (a step in the
+    # commanded height that a policy blurs into a slow descent, docs/training.md).
+    descent_radius: float = 0.04
     gripper_steps: int = 12
     phase_step_limit: int = 80
 
@@ -105,16 +111,21 @@ class PickPlaceExpert:
         target = (
             sim_obs[f"{self.target_name}_pos"] if f"{self.target_name}_pos" in sim_obs else sim_obs[self.target_name]
         )
+        eef = sim_obs["robot0_eef_pos"]
         if self.phase_start_eef is None:
-            self.phase_start_eef = np.array(sim_obs["robot0_eef_pos"])
+            self.phase_start_eef = np.array(eef)
+        grasp = obj + self.grasp_offset
+        # While carrying, the held object (not the gripper) is steered over the target.
+        place = target + [0, 0, self.place_height]
+        hover = s.hover_height * self.descent_left(grasp - eef)
+        carry = self.place_height + (s.carry_height - self.place_height) * self.descent_left(place - obj)
         return {
-            Phase.ABOVE_OBJECT: obj + self.grasp_offset * [1, 1, 0] + [0, 0, s.hover_height],
-            Phase.DOWN_TO_OBJECT: obj + self.grasp_offset,
+            Phase.ABOVE_OBJECT: grasp + [0, 0, hover],
+            Phase.DOWN_TO_OBJECT: grasp,
             # Relative to where the grasp ended: the held object moves with the gripper.
             Phase.LIFT: self.phase_start_eef + [0, 0, s.carry_height],
-            # While carrying, the held object (not the gripper) is steered over the target.
-            Phase.ABOVE_TARGET: sim_obs["robot0_eef_pos"] + (target + [0, 0, s.carry_height] - obj),
-            Phase.DOWN_TO_TARGET: sim_obs["robot0_eef_pos"] + (target + [0, 0, self.place_height] - obj),
+            Phase.ABOVE_TARGET: eef + (target + [0, 0, carry] - obj),
+            Phase.DOWN_TO_TARGET: eef + (place - obj),
             Phase.DONE: target + [0, 0, s.hover_height],
         }.get(self.phase)
 
@@ -133,10 +144,19 @@ class PickPlaceExpert:
         action[:3] = np.clip(POSITION_GAIN * error, -1.0, 1.0)
         if self.rim_angle != DEFAULT_RIM_ANGLE:
             action[5] = np.clip(YAW_GAIN * yaw_error(sim_obs["robot0_eef_quat"], self.rim_angle), -1.0, 1.0)
-        reached = np.linalg.norm(error) < self.settings.position_tolerance
+        # With a descent funnel the phases above an end point end once over it; the height follows continuously.
+        over_only = self.phase in (Phase.ABOVE_OBJECT, Phase.ABOVE_TARGET) and self.settings.descent_radius > 0
+        reached = np.linalg.norm(error[:2] if over_only else error) < self.settings.position_tolerance
         if self.phase is not Phase.DONE and (reached or self.steps_in_phase >= self.settings.phase_step_limit):
             self.advance()
         return action
+
+    def descent_left(self, error: np.ndarray) -> float:
+        """Fraction of the way down still ahead for a horizontal error (1 far away, 0 over the end point)."""
+        s = self.settings
+        if s.descent_radius <= 0:
+            return 1.0
+        return float(np.clip((np.linalg.norm(error[:2]) - s.position_tolerance) / s.descent_radius, 0.0, 1.0))
 
     def advance(self) -> None:
         self.phase = Phase(self.phase + 1)

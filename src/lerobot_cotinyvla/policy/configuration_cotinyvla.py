@@ -35,6 +35,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
             control steps (0.4 s at LIBERO's 20 Hz). A dataset row is taken to be one control step,
             whatever fps its `meta/info.json` states: the public LIBERO LeRobot datasets are labelled
             10 fps but hold one row per 20 Hz step, and policies execute their chunks one row per step.
+        state_dim / action_dim: sizes of `observation.state` and `action`; unset, they are the dataset's
+            (LIBERO: 8 and 7, Franka Kitchen: 9 and 9) and are saved with the checkpoint. A size given
+            here must match the dataset's.
         dataset_fps: only for a dataset whose rows really are subsampled from the controller: the rate
             its rows were recorded at (e.g. 10 for every other step of a 20 Hz controller). A row is
             then env_fps / dataset_fps control steps, and frame_stride must span whole rows.
@@ -119,8 +122,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
     env_fps: int = 20
     dataset_fps: int | None = None
     image_size: int = 224
-    state_dim: int = 8
-    action_dim: int = 7
+    state_dim: int | None = None
+    action_dim: int | None = None
 
     # Heads.
     proprio_hidden_dim: int = 1024
@@ -273,17 +276,26 @@ class CoTinyVLAConfig(PreTrainedConfig):
                 f'--rename_map=\'{{"observation.images.agentview": "{self.third_person_camera}"}}\', or set '
                 "--policy.third_person_camera / --policy.wrist_camera."
             )
-        state = self.robot_state_feature
-        if state is None or state.type is not FeatureType.STATE:
-            raise ValueError(f"CoTinyVLA needs 'observation.state' ({self.state_dim} values: eef pose + 2 fingers)")
-        if tuple(state.shape) != (self.state_dim,):
+        self.resolve_feature_sizes()
+
+    def resolve_feature_sizes(self) -> None:
+        """Take state_dim and action_dim from the features where unset; a size that is set must match."""
+        state, action = self.robot_state_feature, self.action_feature
+        if state is None or state.type is not FeatureType.STATE or len(state.shape) != 1:
             raise ValueError(
-                f"observation.state: expected shape ({self.state_dim},) (eef position 3, axis-angle 3, finger "
-                f"joints 2), got {tuple(state.shape)}"
+                f"CoTinyVLA needs a 1-d 'observation.state' (LIBERO: eef position 3, axis-angle 3, fingers 2), "
+                f"got {state}"
             )
-        action = self.action_feature
-        if action is None or tuple(action.shape) != (self.action_dim,):
-            got = None if action is None else tuple(action.shape)
+        if action is None or len(action.shape) != 1:
             raise ValueError(
-                f"action: expected shape ({self.action_dim},) (6 end-effector deltas + gripper), got {got}"
+                f"action: expected a 1-d action feature (LIBERO: 6 end-effector deltas + gripper), got {action}"
             )
+        for field_name, feature, name in (("state_dim", state, "observation.state"), ("action_dim", action, "action")):
+            size = getattr(self, field_name)
+            if size is None:
+                setattr(self, field_name, feature.shape[0])
+            elif tuple(feature.shape) != (size,):
+                raise ValueError(
+                    f"{name}: expected shape ({size},) (--policy.{field_name}={size}), got {tuple(feature.shape)}; "
+                    f"leave {field_name} unset to take the dataset's"
+                )

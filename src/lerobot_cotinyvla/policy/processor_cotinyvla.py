@@ -244,6 +244,7 @@ def make_cotinyvla_pre_post_processors(
 
     Post-processing: unnormalise the actions, move them to the CPU.
     """
+    config.resolve_feature_sizes()
     steps = make_default_policy_processor_steps(config, dataset_stats)
     input_steps = [
         steps.rename_observations,

@@ -1,0 +1,194 @@
+"""Franka Kitchen as a second embodiment: the env, its expert, and record -> annotate -> lerobot-train ->
+lerobot-eval with 9-dim states and actions."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import policy_features
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+from helpers import local_training_args, tiny_policy_args
+from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+
+from lerobot_cotinyvla.data.demos import expert_task_ids, record_demos
+from lerobot_cotinyvla.data.kitchen_expert import KitchenExpert
+from lerobot_cotinyvla.envs.kitchen import KITCHEN_TASKS, CoTinyVLAKitchenEnv, KitchenTaskEnv
+from lerobot_cotinyvla.reasoning import GripperState, gripper_gap_from_state, gripper_state_from_gap
+
+MICROWAVE, LIGHT_SWITCH = 0, 1
+SIZE = 48
+
+
+def run_expert(env: KitchenTaskEnv) -> tuple[bool, int, list[dict]]:
+    observation, _ = env.reset(seed=0)
+    expert = KitchenExpert(env.model, env.data, env.task)
+    observations = [observation]
+    while True:
+        observation, reward, terminated, truncated, info = env.step(expert.act())
+        observations.append(observation)
+        if terminated or truncated:
+            return info["is_success"], len(observations) - 1, observations
+
+
+@pytest.mark.parametrize("task_id", [MICROWAVE, LIGHT_SWITCH])
+def test_the_expert_completes_its_sub_task_and_only_then_does_the_episode_succeed(task_id):
+    env = KitchenTaskEnv(task_id, image_size=SIZE, episode_length=250)
+    try:
+        success, steps, observations = run_expert(env)
+        name = KITCHEN_TASKS[task_id][0]
+        qpos = env.data.qpos
+        assert success and steps < 200, f"{name}: success={success} after {steps} steps"
+        # Gymnasium-Robotics' own completion test, on the joints of this sub-task.
+        assert np.linalg.norm(qpos[OBS_ELEMENT_INDICES[name]] - OBS_ELEMENT_GOALS[name]) < BONUS_THRESH
+        assert observations[-1]["agent_pos"] == pytest.approx(qpos[:9], abs=0.01)
+    finally:
+        env.close()
+
+
+def test_an_idle_arm_is_cut_at_the_episode_length_without_success():
+    env = KitchenTaskEnv(MICROWAVE, image_size=SIZE, episode_length=5)
+    try:
+        env.reset(seed=0)
+        ends = [env.step(np.zeros(9))[2:] for _ in range(5)]
+        assert [truncated for _, truncated, _ in ends] == [False] * 4 + [True]
+        assert not any(terminated or info["is_success"] for terminated, _, info in ends)
+    finally:
+        env.close()
+
+
+def test_the_wrist_camera_rides_on_the_hand_and_the_views_differ():
+    env = KitchenTaskEnv(LIGHT_SWITCH, image_size=SIZE)
+    try:
+        first, _ = env.reset(seed=0)
+        assert first["pixels"]["image"].shape == first["pixels"]["image2"].shape == (SIZE, SIZE, 3)
+        assert first["pixels"]["image"].dtype == np.uint8
+        assert np.abs(first["pixels"]["image"].astype(int) - first["pixels"]["image2"]).mean() > 10
+        expert = KitchenExpert(env.model, env.data, env.task)
+        for _ in range(15):
+            env.step(expert.act())
+        camera = env._camera(wrist=True)
+        el, az = np.radians(camera.elevation), np.radians(camera.azimuth)
+        view = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        position = camera.lookat - camera.distance * view
+        hand = env.data.site_xpos[env.model.site("end_effector").id]
+        approach = env.data.site_xmat[env.model.site("end_effector").id].reshape(3, 3)[:, 2]
+        assert np.linalg.norm(position - hand) < 0.15  # behind the fingertips, not somewhere in the room
+        assert view @ approach > 0.9  # looking where the hand points
+        third = env.render()
+        assert np.array_equal(third, env._render(wrist=False))  # lerobot-eval's videos show the third view
+    finally:
+        env.close()
+
+
+def test_the_config_gives_lerobot_eval_nine_dim_features_and_names_bad_fields():
+    config = CoTinyVLAKitchenEnv(task_ids=[MICROWAVE], observation_height=SIZE, observation_width=SIZE)
+    features = env_to_policy_features(config)
+    assert features["observation.state"].shape == (9,) and features["action"].shape == (9,)
+    assert features["observation.images.image"].shape == features["observation.images.image2"].shape == (3, SIZE, SIZE)
+    envs = config.create_envs(n_envs=1)
+    try:
+        vector = envs["franka_kitchen"][MICROWAVE]
+        observation, _ = vector.reset(seed=[0])
+        batch = preprocess_observation(observation)
+        assert set(batch) == set(features) - {"action"}
+        assert list(vector.call("task_description")) == ["open the microwave door"]
+    finally:
+        vector.close()
+    with pytest.raises(ValueError, match="task_ids: 9 is not a Franka Kitchen task id"):
+        CoTinyVLAKitchenEnv(task_ids=[9])
+    with pytest.raises(ValueError, match="observation_height/observation_width: square"):
+        CoTinyVLAKitchenEnv(observation_height=48, observation_width=64)
+
+
+def test_kitchen_gripper_states_read_the_two_finger_openings():
+    closed = [0.0] * 7 + [0.002, 0.001]
+    assert gripper_state_from_gap(gripper_gap_from_state([0.0] * 7 + [0.04, 0.04])) is GripperState.OPEN
+    assert gripper_state_from_gap(gripper_gap_from_state(closed)) is GripperState.CLOSED
+    with pytest.raises(ValueError, match="expected 8 values .* or 9"):
+        gripper_gap_from_state([0.0] * 10)
+
+
+def test_the_policy_takes_its_state_and_action_sizes_from_the_features(make_config, stats):
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+
+    config = make_config(
+        input_features=policy_features(state_dim=9), output_features={"action": PolicyFeature(FeatureType.ACTION, (9,))}
+    )
+    model = CoTinyVLAPolicy(config).model
+    assert (config.state_dim, config.action_dim) == (9, 9)
+    assert model.proprio_projector[0].in_features == 9
+    assert model.action_head[-1].out_features == config.chunk_size * 9
+
+
+def test_libero_and_kitchen_tasks_cannot_share_a_dataset(tmp_path):
+    with pytest.raises(ValueError, match="tasks: franka_kitchen and LIBERO tasks have different state"):
+        record_demos(tmp_path / "mixed", [("franka_kitchen", 0), ("libero_spatial", 0)])
+    assert not (tmp_path / "mixed").exists()
+
+
+def command(name: str) -> str:
+    return str(Path(sys.executable).with_name(name))
+
+
+def run(args: list[str], timeout: int = 1200) -> subprocess.CompletedProcess:
+    result = subprocess.run(
+        args, capture_output=True, text=True, timeout=timeout, env=dict(os.environ, HF_HUB_OFFLINE="1")
+    )
+    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    return result
+
+
+def test_record_annotate_train_and_evaluate_on_the_kitchen(tiny_backbone, tmp_path):
+    """The whole job with 9-dim states and actions: the policy takes its sizes from the dataset."""
+    data = tmp_path / "kitchen"
+    assert expert_task_ids("franka_kitchen") == [MICROWAVE, LIGHT_SWITCH]
+    results = record_demos(data, [("franka_kitchen", LIGHT_SWITCH)], max_steps=120, image_size=SIZE)
+    assert [r.success for r in results] == [True]
+    info = json.loads((data / "meta" / "info.json").read_text())
+    assert info["fps"] == 12 and info["features"]["action"]["shape"] == [9]
+    assert info["features"]["observation.state"]["shape"] == [9]
+    run([command("cotinyvla"), "annotate", str(data)])
+
+    train = tmp_path / "train"
+    run(
+        [
+            command("lerobot-train"),
+            *tiny_policy_args(tiny_backbone),
+            *local_training_args(data),
+            "--dataset.repo_id=local/cotinyvla_kitchen",
+            "--steps=3",
+            "--save_freq=3",
+            f"--output_dir={train}",
+        ]
+    )
+    checkpoint = train / "checkpoints" / "000003" / "pretrained_model"
+    saved = json.loads((checkpoint / "config.json").read_text())
+    assert (saved["state_dim"], saved["action_dim"]) == (9, 9)
+
+    out = tmp_path / "eval"
+    run(
+        [
+            command("lerobot-eval"),
+            f"--policy.path={checkpoint}",
+            "--policy.device=cpu",
+            f"--config_path={Path(__file__).parents[1] / 'configs' / 'env' / 'kitchen.yaml'}",
+            f"--env.task_ids=[{LIGHT_SWITCH}]",
+            "--env.episode_length=10",
+            f"--env.observation_height={SIZE}",
+            f"--env.observation_width={SIZE}",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            f"--output_dir={out}",
+        ]
+    )
+    evaluation = json.loads((out / "eval_info.json").read_text())
+    assert evaluation["overall"]["n_episodes"] == 1
+    assert list(evaluation["per_group"]) == ["franka_kitchen"]
