@@ -80,16 +80,17 @@ def approach_actions(settings: ExpertSettings) -> tuple[np.ndarray, np.ndarray, 
 
 def test_the_descent_funnel_makes_the_action_continuous_where_the_phase_switches():
     """A policy cannot see the 1.2 cm tolerance at which the expert switches from 'above' to 'down': with
-    the funnel the commanded height agrees on both sides; moving over first and then down steps it."""
-    before, after, phase_before, phase_after = approach_actions(ExpertSettings())
+    the funnel the commanded height agrees on both sides; moving over first and then down (the default)
+    steps it."""
+    before, after, phase_before, phase_after = approach_actions(ExpertSettings(descent_radius=0.04))
     assert (phase_before, phase_after) == (Phase.ABOVE_OBJECT, Phase.DOWN_TO_OBJECT)
     assert abs(after[2] - before[2]) < 0.05 and before[2] < -0.9  # already going down on the way in
-    before, after, *_ = approach_actions(ExpertSettings(descent_radius=0.0))
+    before, after, *_ = approach_actions(ExpertSettings())
     assert after[2] - before[2] < -0.5
 
 
 def test_the_funnel_lowers_the_goal_as_the_hand_closes_in():
-    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1")
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", ExpertSettings(descent_radius=0.04))
     heights = [expert.descent_left(np.array([x, 0.0, 0.0])) for x in (0.08, 0.06, 0.04, 0.02, 0.012, 0.0)]
     assert heights[0] == heights[1] == 1.0 and heights[-2] == heights[-1] == 0.0
     assert heights[1] > heights[2] > heights[3] > heights[4]

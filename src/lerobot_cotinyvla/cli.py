@@ -31,6 +31,7 @@ def _demos(args: argparse.Namespace) -> None:
         keep_failures=args.keep_failures,
         noisy_repeats=args.noisy_repeats,
         action_noise=args.action_noise,
+        descent_radius=args.descent_radius,
     )
     table = success_table(results)
     print(table)
@@ -196,6 +197,7 @@ def _add_commands(subcommands) -> None:
         help="per init state, this many more episodes whose executed actions carry noise (DART); labels stay clean",
     )
     parser.add_argument("--action-noise", type=float, default=0.2, help="std of that noise, in action units")
+    parser.add_argument("--descent-radius", type=float, default=0.0, help="LIBERO expert: descend from this far (m)")
     parser.add_argument("--report", help="write the per-task success table (markdown) here")
     parser.set_defaults(run=_demos)
 

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS, KitchenExpert
 from lerobot_cotinyvla.data.rule_teacher import plan_units
-from lerobot_cotinyvla.data.scripted_expert import Phase, PickPlaceExpert
+from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert
 from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS, KitchenTaskEnv
 from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, suite_instructions
 
@@ -127,12 +127,14 @@ def record_demos(
     repo_id: str = "local/cotinyvla_libero_demos",
     noisy_repeats: int = 0,
     action_noise: float = 0.2,
+    descent_radius: float = 0.0,
 ) -> list[EpisodeResult]:
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
 
     Episode ``e`` of a task starts from LIBERO's init state ``e`` (as lerobot-eval's episode ``e``
     does) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
-    position actions carry correlated noise of standard deviation ``action_noise``.
+    position actions carry correlated noise of standard deviation ``action_noise``. ``descent_radius``:
+    the LIBERO expert's (`ExpertSettings`); 0 moves over the object first and then down.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -190,6 +192,7 @@ def record_demos(
                                 keep_failures,
                                 noise_std=action_noise if repeat else 0.0,
                                 noise_rng=noise,
+                                settings=ExpertSettings(descent_radius=descent_radius),
                             )
                         )
                     progress.update()
@@ -257,12 +260,22 @@ def _record_kitchen_episode(dataset, env: KitchenTaskEnv, episode: int, keep_fai
 
 
 def _record_episode(
-    dataset, env, env_preprocessor, suite_name, task_id, init_state, max_steps, keep_failures, noise_std, noise_rng
+    dataset,
+    env,
+    env_preprocessor,
+    suite_name,
+    task_id,
+    init_state,
+    max_steps,
+    keep_failures,
+    noise_std,
+    noise_rng,
+    settings: ExpertSettings | None,
 ):
     env.init_state_id = init_state
     raw, _ = env.reset(seed=init_state)
     simulator = env._env.env  # robosuite env under LIBERO's wrapper: privileged object poses for the expert
-    expert = PickPlaceExpert.for_env(simulator)
+    expert = PickPlaceExpert.for_env(simulator, settings)
     success = False
     steps = 0
     drift = np.zeros(3)

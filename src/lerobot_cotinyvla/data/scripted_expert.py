@@ -63,12 +63,12 @@ class ExpertSettings:
     place_height: float = 0.03
     basket_drop_height: float = 0.10
     position_tolerance: float = 0.012
-    # The descent starts while the gripper (or the held object) is still closing in over its end point: the goal
-    # height falls linearly from the hover/carry height to the end height as the horizontal error falls from
-    # `position_tolerance + descent_radius` to `position_tolerance`. The action is then a continuous function of
-    # the state where the phase switches, which a policy can fit; 0 moves over first and then down (a step in the
-    # commanded height that a policy blurs into a slow descent, docs/training.md).
-    descent_radius: float = 0.04
+    # With a descent radius the way down starts while the gripper (or the held object) is still closing in over
+    # its end point: the goal height falls linearly from the hover/carry height to the end height as the
+    # horizontal error falls from `position_tolerance + descent_radius` to `position_tolerance`, so the action
+    # is a continuous function of the state where the phase switches. 0 (default) moves over first and then
+    # down, a step in the commanded height at the tolerance (docs/training.md measures both).
+    descent_radius: float = 0.0
     gripper_steps: int = 12
     phase_step_limit: int = 80
 
