@@ -27,6 +27,7 @@ import shutil
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -169,6 +170,8 @@ def record_demos(
         )
         runs = [(init_state, noise) for init_state in range(episodes_per_task) for noise in range(1 + noisy_repeats)]
         progress = tqdm(total=len(tasks) * len(runs), desc="recording demos", unit="episode")
+        settings = ExpertSettings(descent_radius=descent_radius)
+        record = partial(_record_episode, dataset, max_steps=max_steps, keep_failures=keep_failures, settings=settings)
         for suite_name, task_id in tasks:
             if kitchen:
                 env = KitchenTaskEnv(task_id, image_size=image_size, episode_length=max_steps)
@@ -180,21 +183,8 @@ def record_demos(
                     if kitchen:
                         results.append(_record_kitchen_episode(dataset, env, init_state, keep_failures))
                     else:
-                        results.append(
-                            _record_episode(
-                                dataset,
-                                env,
-                                env_preprocessor,
-                                suite_name,
-                                task_id,
-                                init_state,
-                                max_steps,
-                                keep_failures,
-                                noise_std=action_noise if repeat else 0.0,
-                                noise_rng=noise,
-                                settings=ExpertSettings(descent_radius=descent_radius),
-                            )
-                        )
+                        noise_std = action_noise if repeat else 0.0
+                        results.append(record(env, env_preprocessor, suite_name, task_id, init_state, noise_std, noise))
                     progress.update()
                     last = results[-1]
                     progress.write(f"{last.suite}/{last.task_id}: success={last.success} after {last.steps} steps")
@@ -263,14 +253,15 @@ def _record_episode(
     dataset,
     env,
     env_preprocessor,
-    suite_name,
-    task_id,
-    init_state,
-    max_steps,
-    keep_failures,
-    noise_std,
+    suite_name: str,
+    task_id: int,
+    init_state: int,
+    noise_std: float,
     noise_rng,
-    settings: ExpertSettings | None,
+    *,
+    max_steps: int,
+    keep_failures: bool,
+    settings: ExpertSettings,
 ):
     env.init_state_id = init_state
     raw, _ = env.reset(seed=init_state)
