@@ -83,6 +83,7 @@ class CoTinyVLAModel(nn.Module):
         mixed precision follows `policy.dtype`); inference stores them in `config.dtype`.
         """
         super().__init__()
+        config.resolve_feature_sizes()  # the proprio projector and action head are sized from the features
         self.config = config
         dtype = torch.float32 if master_weights or config.dtype == "float32" else torch.bfloat16
         if backbone_dir is not None:
