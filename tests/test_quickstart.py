@@ -17,13 +17,19 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+def run_quickstart(output: Path, *options: str, timeout: int) -> subprocess.CompletedProcess:
+    command = [str(Path(sys.executable).with_name("cotinyvla")), "quickstart", "--output", str(output), *options]
+    result = subprocess.run(
+        command, capture_output=True, text=True, timeout=timeout, env=dict(os.environ, HF_HUB_OFFLINE="1")
+    )
+    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    return result
+
+
 def test_quickstart_runs_end_to_end(tmp_path):
-    cotinyvla = str(Path(sys.executable).with_name("cotinyvla"))
-    command = [
-        cotinyvla,
-        "quickstart",
-        "--output",
-        str(tmp_path / "qs"),
+    output = tmp_path / "qs"
+    result = run_quickstart(
+        output,
         "--tasks",
         "1",
         "--episodes-per-task",
@@ -38,12 +44,8 @@ def test_quickstart_runs_end_to_end(tmp_path):
         "40",
         "--held-out-episodes",
         "1",
-    ]
-    result = subprocess.run(
-        command, capture_output=True, text=True, timeout=900, env=dict(os.environ, HF_HUB_OFFLINE="1")
+        timeout=900,
     )
-    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
-    output = tmp_path / "qs"
     assert (output / "loss_curve.png").stat().st_size > 1000
     checkpoint = output / "train" / "checkpoints" / "last" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file()
@@ -69,3 +71,22 @@ def test_quickstart_runs_end_to_end(tmp_path):
     assert [r["success"] for r in records] == info["per_task"][0]["metrics"]["successes"]
     summary = (output / "eval" / "report" / "report.md").read_text()
     assert "| libero_spatial | 0 |" in summary and "## Reasoning consistency" in summary
+
+
+@pytest.mark.slow
+def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path):
+    """docs/training.md's held-out run (about 25 minutes on 2 cores): two libero_object tasks, three
+    recorded init states each, evaluated on those and on one more per task; whatever the success, both
+    rates are measured and reported apart."""
+    output = tmp_path / "object"
+    options = ["--suite", "libero_object", "--tasks", "2", "--episodes-per-task", "3", "--held-out-episodes", "1"]
+    options += ["--max-steps", "250", "--steps", "400", "--batch-size", "4", "--eval-max-steps", "250"]
+    result = run_quickstart(output, *options, timeout=3600)
+    report = (output / "eval" / "closed_loop.md").read_text()
+    training, held_out = report.split("Episodes from held-out init states:")
+    for task in (0, 1):
+        assert re.search(rf"\| libero_object \| {task} \| .* \| [0-3]/3 \|", training)
+        assert re.search(rf"\| libero_object \| {task} \| .* \| [01]/1 \|", held_out)
+    assert re.search(r"closed-loop success \d+% on training init states; \d+% on held-out init states", result.stdout)
+    records = read_records(output / "eval" / "records")
+    assert [(r["task_id"], r["init_state"]) for r in records] == [(t, i) for t in (0, 1) for i in range(4)]
