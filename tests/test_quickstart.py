@@ -75,7 +75,7 @@ def test_quickstart_runs_end_to_end(tmp_path):
 
 @pytest.mark.slow
 def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path):
-    """docs/training.md's held-out run (about 25 minutes on 2 cores): two libero_object tasks, three
+    """docs/training.md's held-out run (22 minutes on 2 cores): two libero_object tasks, three
     recorded init states each, evaluated on those and on one more per task; whatever the success, both
     rates are measured and reported apart."""
     output = tmp_path / "object"
