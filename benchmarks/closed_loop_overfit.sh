@@ -32,8 +32,8 @@ export HF_HUB_OFFLINE=1
 "$BIN"/lerobot-train --config_path="$OUT/train/checkpoints/last/pretrained_model/train_config.json" --resume=true \
   --steps="$STEPS"
 for step in $EVAL_AT; do
-  checkpoint="$OUT/train/checkpoints/$(printf %06d "$step")"
-  "$BIN"/python - "$checkpoint/pretrained_model" "$OUT/eval/$(basename "$checkpoint")" "$EVAL_STEPS" <<'EOF'
+  name="$(printf %06d "$step")"  # LeRobot's checkpoint folder name
+  "$BIN"/python - "$OUT/train/checkpoints/$name/pretrained_model" "$OUT/eval/$name" "$EVAL_STEPS" <<'EOF'
 import sys
 from pathlib import Path
 
