@@ -64,3 +64,16 @@ def test_think_phases_follow_the_gripper_events():
     assert steps[0].step == 1 and steps[0].gripper == "OPEN"
     assert steps[-1].step == 6 and steps[-1].gripper == "OPEN"
     assert any(t.gripper == "CLOSED" and t.step in (3, 4, 5) for t in steps)
+
+
+def test_every_chunk_labels_each_chunk_start_with_the_phase_of_that_frame():
+    """The rule teacher's THINK at every chunk (what the quickstart writes): one per chunk start, each
+    with the step of its own frame, where 10 per episode leave chunks to reuse an earlier THINK."""
+    gaps = [0.08] * 40 + [0.02] * 40 + [0.08] * 40  # 120 frames: 15 chunks of 8
+    instruction = "pick up the milk and place it in the basket"
+    _, sparse = think_labels(instruction, states_with_gap(gaps), 20, 8)
+    plan, dense = think_labels(instruction, states_with_gap(gaps), 20, 8, every_chunk=True)
+    assert [round(t * 20) for t, _ in dense] == list(range(0, 120, 8))
+    assert len(sparse) == 10 and set(sparse) < set(dense)
+    steps = [parse_think(text, len(plan)).step for _, text in dense]
+    assert steps[4] == 2 and steps[5] == 3  # frame 32 before the closing at 40 (grasp), frame 40 holding (lift)

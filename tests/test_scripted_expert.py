@@ -94,3 +94,27 @@ def test_the_funnel_lowers_the_goal_as_the_hand_closes_in():
     heights = [expert.descent_left(np.array([x, 0.0, 0.0])) for x in (0.08, 0.06, 0.04, 0.02, 0.012, 0.0)]
     assert heights[0] == heights[1] == 1.0 and heights[-2] == heights[-1] == 0.0
     assert heights[1] > heights[2] > heights[3] > heights[4]
+
+
+def height_left_when_the_lift_ends(settings: ExpertSettings) -> float:
+    """How far below its top (25 cm up) the expert ends the lift, the hand rising 4 mm per step."""
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", settings)
+    expert.phase = Phase.LIFT
+    start = np.array([0.0, 0.0, 0.92])
+    for step in range(settings.phase_step_limit):
+        eef = start + [0.0, 0.0, 0.004 * step]
+        expert.act({"akita_black_bowl_1_pos": eef, "plate_1_pos": np.array([0.2, 0.0, 0.9]), "robot0_eef_pos": eef})
+        if expert.phase is not Phase.LIFT:
+            return float(start[2] + settings.carry_height - eef[2])
+    raise AssertionError("the lift never ended")
+
+
+def test_a_via_tolerance_leaves_the_lift_before_its_slow_last_centimetres():
+    """The top of the lift is a via point: with a 3 cm via tolerance the expert moves on within 3 cm of it
+    (within 1.2 cm, the position tolerance, by default), and the grasp point keeps its tolerance."""
+    default = height_left_when_the_lift_ends(ExpertSettings())
+    via = height_left_when_the_lift_ends(ExpertSettings(via_tolerance=0.03))
+    assert 0.008 <= default < 0.012 and 0.026 <= via < 0.03
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", ExpertSettings(via_tolerance=0.03))
+    expert.phase = Phase.DOWN_TO_OBJECT
+    assert expert.tolerance() == ExpertSettings().position_tolerance

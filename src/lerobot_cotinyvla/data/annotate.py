@@ -245,12 +245,20 @@ def label_into_journal(journal: Journal, labeller: Labeller, mine: list, pending
         ) from error
 
 
-def rule_labeller(chunk_size: int = 8) -> Labeller:
+def rule_labeller(chunk_size: int = 8, every_chunk: bool = False) -> Labeller:
+    """The rule teacher; ``every_chunk`` labels every chunk instead of 10 per episode."""
     from lerobot_cotinyvla.data import rule_teacher
 
     return Labeller(
-        lambda episode: rule_teacher.think_labels(episode.instruction, episode.states, episode.fps, chunk_size),
-        {"teacher": "rule", "chunk_size": chunk_size, "source": source_digest(rule_teacher)},
+        lambda episode: rule_teacher.think_labels(
+            episode.instruction, episode.states, episode.fps, chunk_size, every_chunk
+        ),
+        {
+            "teacher": "rule",
+            "chunk_size": chunk_size,
+            "every_chunk": every_chunk,
+            "source": source_digest(rule_teacher),
+        },
     )
 
 

@@ -51,9 +51,12 @@ def language_row(style: str, content: str, timestamp: float = 0.0, role: str = "
     }
 
 
-def labelled_chunk_starts(num_frames: int, chunk_size: int) -> list[int]:
-    """First frames of the 10 uniformly spaced chunks an episode's THINKs label (fewer if it is short)."""
+def labelled_chunk_starts(num_frames: int, chunk_size: int, every_chunk: bool = False) -> list[int]:
+    """First frames of the chunks an episode's THINKs label: 10 uniformly spaced ones (the paper's
+    budget for a VLM teacher; fewer if the episode is short), or with ``every_chunk`` all of them."""
     num_chunks = max(1, -(-num_frames // chunk_size))
+    if every_chunk:
+        return [c * chunk_size for c in range(num_chunks)]
     return sorted({int(c) * chunk_size for c in np.linspace(0, num_chunks - 1, THINK_LABELS_PER_EPISODE)})
 
 

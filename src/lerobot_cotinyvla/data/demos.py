@@ -128,14 +128,14 @@ def record_demos(
     repo_id: str = "local/cotinyvla_libero_demos",
     noisy_repeats: int = 0,
     action_noise: float = 0.2,
-    descent_radius: float = 0.0,
+    expert: ExpertSettings | None = None,
 ) -> list[EpisodeResult]:
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
 
     Episode ``e`` of a task starts from LIBERO's init state ``e`` (as lerobot-eval's episode ``e``
     does) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
-    position actions carry correlated noise of standard deviation ``action_noise``. ``descent_radius``:
-    the LIBERO expert's (`ExpertSettings`); 0 moves over the object first and then down.
+    position actions carry correlated noise of standard deviation ``action_noise``. ``expert``: the
+    LIBERO expert's settings (default `ExpertSettings()`).
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -170,7 +170,7 @@ def record_demos(
         )
         runs = [(init_state, noise) for init_state in range(episodes_per_task) for noise in range(1 + noisy_repeats)]
         progress = tqdm(total=len(tasks) * len(runs), desc="recording demos", unit="episode")
-        settings = ExpertSettings(descent_radius=descent_radius)
+        settings = expert or ExpertSettings()
         record = partial(_record_episode, dataset, max_steps=max_steps, keep_failures=keep_failures, settings=settings)
         for suite_name, task_id in tasks:
             if kitchen:

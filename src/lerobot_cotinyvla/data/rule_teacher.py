@@ -213,13 +213,16 @@ def plan_steps(units: list[list[Subgoal]], states: np.ndarray) -> list[int]:
     return steps
 
 
-def think_labels(instruction: str, states: np.ndarray, fps: int, chunk_size: int) -> tuple[list[str], list[tuple]]:
-    """The PLAN and (timestamp, THINK) at 10 uniformly spaced chunk starts of one episode."""
+def think_labels(
+    instruction: str, states: np.ndarray, fps: int, chunk_size: int, every_chunk: bool = False
+) -> tuple[list[str], list[tuple]]:
+    """The PLAN and (timestamp, THINK) at 10 uniformly spaced chunk starts of one episode, or at every
+    chunk start with ``every_chunk`` (the rule teacher costs nothing per label)."""
     units = plan_units(instruction)
     plan = [subgoal.text for unit in units for subgoal in unit]
     steps = plan_steps(units, states)
     labels = []
-    for frame in labelled_chunk_starts(len(states), chunk_size):
+    for frame in labelled_chunk_starts(len(states), chunk_size, every_chunk):
         step = steps[frame]
         gripper = gripper_state_from_gap(gripper_gap_from_state(states[frame]))
         next_action = plan[step] if step < len(plan) else "hold still, the task is done"

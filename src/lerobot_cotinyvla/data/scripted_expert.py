@@ -36,18 +36,6 @@ class Phase(enum.IntEnum):
     DONE = 8
 
 
-PHASE_DESCRIPTIONS = {
-    Phase.ABOVE_OBJECT: "move above the {object}",
-    Phase.DOWN_TO_OBJECT: "lower the gripper to the {object}",
-    Phase.CLOSE: "close the gripper on the {object}",
-    Phase.LIFT: "lift the {object}",
-    Phase.ABOVE_TARGET: "move the {object} above the {target}",
-    Phase.DOWN_TO_TARGET: "lower the {object} onto the {target}",
-    Phase.OPEN: "release the {object}",
-    Phase.DONE: "retreat",
-}
-
-
 @dataclass
 class ExpertSettings:
     hover_height: float = 0.12
@@ -69,6 +57,11 @@ class ExpertSettings:
     # is a continuous function of the state where the phase switches. 0 (default) moves over first and then
     # down, a step in the commanded height at the tolerance (docs/training.md measures both).
     descent_radius: float = 0.0
+    # The via points (over the object, the top of the lift, over the target) need no precision: with a via
+    # tolerance the expert leaves them once this close instead of closing in to `position_tolerance`. The
+    # proportional controller's slow last centimetres, where the state barely changes and the next phase's
+    # start cannot be told from it, then never happen there. None (default) uses `position_tolerance`.
+    via_tolerance: float | None = None
     gripper_steps: int = 12
     phase_step_limit: int = 80
 
@@ -146,10 +139,17 @@ class PickPlaceExpert:
             action[5] = np.clip(YAW_GAIN * yaw_error(sim_obs["robot0_eef_quat"], self.rim_angle), -1.0, 1.0)
         # With a descent funnel the phases above an end point end once over it; the height follows continuously.
         over_only = self.phase in (Phase.ABOVE_OBJECT, Phase.ABOVE_TARGET) and self.settings.descent_radius > 0
-        reached = np.linalg.norm(error[:2] if over_only else error) < self.settings.position_tolerance
+        reached = np.linalg.norm(error[:2] if over_only else error) < self.tolerance()
         if self.phase is not Phase.DONE and (reached or self.steps_in_phase >= self.settings.phase_step_limit):
             self.advance()
         return action
+
+    def tolerance(self) -> float:
+        """How close the current phase's end point must be reached (m)."""
+        s = self.settings
+        if s.via_tolerance is not None and self.phase in (Phase.ABOVE_OBJECT, Phase.LIFT, Phase.ABOVE_TARGET):
+            return s.via_tolerance
+        return s.position_tolerance
 
     def descent_left(self, error: np.ndarray) -> float:
         """Fraction of the way down still ahead for a horizontal error (1 far away, 0 over the end point)."""

@@ -7,10 +7,9 @@ needs the continuation for any length. The convolution continues from its last `
 update rule already handles any length) and the delta rule starts from the cached recurrent state;
 the attention layers' KV cache already continues exactly.
 
-Without the optional fla kernels, a continuation of up to `SINGLE_CHUNK_MAX_TOKENS` tokens takes the
-delta rule as one chunk solved by a triangular solve (`single_chunk_gated_delta_rule`): transformers'
-torch chunk rule pads to 64-token chunks and inverts each chunk's matrix row by row in a Python loop,
-and its recurrent rule loops over tokens. Longer continuations take transformers' chunk rule.
+Without the optional fla kernels, every multi-token call takes the delta rule of `delta_rule.py`
+(triangular solves instead of transformers' row-by-row Python loop; training too), and a
+continuation of up to `SINGLE_CHUNK_MAX_TOKENS` tokens takes it as one chunk.
 """
 
 from __future__ import annotations
@@ -22,48 +21,14 @@ from transformers.cache_utils import Cache
 from transformers.models.qwen3_5.modeling_qwen3_5 import (
     Qwen3_5GatedDeltaNet,
     apply_mask_to_padding_states,
-    l2norm,
     torch_chunk_gated_delta_rule,
 )
+
+from lerobot_cotinyvla.policy.kernels.delta_rule import chunked_gated_delta_rule, single_chunk_gated_delta_rule
 
 # Up to this length one triangular solve beats transformers' torch rules on the CPU: 1.3x at 125 tokens
 # (a frame pair with its markers), 2-4x at 5-64, about even at 200 (`benchmarks/kernels_cpu.py`).
 SINGLE_CHUNK_MAX_TOKENS = 160
-
-
-def single_chunk_gated_delta_rule(
-    query: torch.Tensor,
-    key: torch.Tensor,
-    value: torch.Tensor,
-    g: torch.Tensor,
-    beta: torch.Tensor,
-    initial_state: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The gated delta rule over L tokens from ``initial_state``, as one chunk: outputs and final state.
-
-    Inputs are (B, L, H, D) for query/key/value and (B, L, H) for g (log decay) and beta, as in
-    transformers' rules (query and key are L2-normalised here). Within the chunk the delta rule's
-    corrections form the unit lower-triangular system (I + tril(diag(beta) K K^T * decay, -1)), solved
-    once instead of row by row.
-    """
-    dtype = query.dtype
-    query, key = l2norm(query.float()), l2norm(key.float())
-    query, key, value, g, beta = (x.transpose(1, 2).float() for x in (query, key, value, g, beta))
-    query = query * query.shape[-1] ** -0.5
-    decay = g.cumsum(-1)  # (B, H, L): log decay from the chunk start to each token
-    pair_decay = (decay.unsqueeze(-1) - decay.unsqueeze(-2)).tril().exp().tril()  # token j -> token i >= j
-    k_beta = key * beta.unsqueeze(-1)
-    eye = torch.eye(key.shape[-2], dtype=key.dtype, device=key.device)
-    system = eye + (k_beta @ key.transpose(-1, -2) * pair_decay).tril(-1)
-    solve = torch.linalg.solve_triangular(system, eye.expand_as(system), upper=False, unitriangular=True)
-    state = initial_state.float()
-    from_start = decay.exp().unsqueeze(-1)  # decay of the initial state up to each token
-    new_values = solve @ (value * beta.unsqueeze(-1)) - solve @ (k_beta * from_start) @ state
-    out = (query * from_start) @ state + (query @ key.transpose(-1, -2) * pair_decay) @ new_values
-    total = decay[..., -1:]
-    key_to_end = key * (total - decay).exp().unsqueeze(-1)
-    state = state * total.exp().unsqueeze(-1) + key_to_end.transpose(-1, -2) @ new_values
-    return out.transpose(1, 2).to(dtype), state
 
 
 class ContinuingGatedDeltaNet(Qwen3_5GatedDeltaNet):
@@ -96,7 +61,7 @@ class ContinuingGatedDeltaNet(Qwen3_5GatedDeltaNet):
         if self.num_v_heads // self.num_k_heads > 1:
             query = query.repeat_interleave(self.num_v_heads // self.num_k_heads, dim=2)
             key = key.repeat_interleave(self.num_v_heads // self.num_k_heads, dim=2)
-        if self.chunk_gated_delta_rule is torch_chunk_gated_delta_rule and seq_len <= SINGLE_CHUNK_MAX_TOKENS:
+        if self.chunk_gated_delta_rule is chunked_gated_delta_rule and seq_len <= SINGLE_CHUNK_MAX_TOKENS:
             core_attn_out, recurrent_state = single_chunk_gated_delta_rule(
                 query, key, value, g, beta, layer_cache.recurrent_states
             )
@@ -118,7 +83,10 @@ class ContinuingGatedDeltaNet(Qwen3_5GatedDeltaNet):
 
 
 def enable_multi_token_continuation(backbone: nn.Module) -> None:
-    """Give every Gated DeltaNet layer of ``backbone`` the continuing forward (same weights, same names)."""
+    """Give every Gated DeltaNet layer of ``backbone`` the continuing forward (same weights, same names)
+    and, where transformers fell back to its torch chunk rule (no fla kernels), our chunked rule."""
     for module in backbone.modules():
         if type(module) is Qwen3_5GatedDeltaNet:
             module.__class__ = ContinuingGatedDeltaNet
+            if module.chunk_gated_delta_rule is torch_chunk_gated_delta_rule:
+                module.chunk_gated_delta_rule = chunked_gated_delta_rule
