@@ -30,7 +30,7 @@ fast_path
 # Each run has its own time limit, so that a hang or a slow compile leaves time for the next one.
 # --compile-backend inductor adds the schema engine with CUDA-graph generation passes (generation_graphs.py).
 timeout 420 "$PYTHON" -m lerobot_cotinyvla.cli bench --model "$MODEL" --dtype bfloat16 --device "$DEVICE" \
-  --chunks 6 --compile-backend "$COMPILE_BACKEND" --out "$OUT" --name "${MODEL}_bfloat16_$DEVICE" || echo "run 1: exit $?"
+  --chunks 6 --compile-backend "$COMPILE_BACKEND" --out "$OUT" --overwrite --name "${MODEL}_bfloat16_$DEVICE" || echo "run 1: exit $?"
 # Second run with the fast-kernels wheels (benchmarks/make_wheelhouse.sh puts them in fast-kernels/).
 if [ -n "${WHEELS:-}" ] && [ -d "$WHEELS/fast-kernels" ]; then
   FLA_SITE="$PWD/.gpu-site-fla"
@@ -40,9 +40,9 @@ if [ -n "${WHEELS:-}" ] && [ -d "$WHEELS/fast-kernels" ]; then
   # No compiled path here: whether fla's Triton kernels trace into one graph is untested, and the
   # first run already measures the compiled passes.
   timeout 150 "$PYTHON" -m lerobot_cotinyvla.cli bench --model "$MODEL" --dtype bfloat16 --device "$DEVICE" \
-    --chunks 6 --what loop --out "$OUT" --name "${MODEL}_bfloat16_${DEVICE}_fla" || echo "run 2 (fla): exit $?"
+    --chunks 6 --what loop --out "$OUT" --overwrite --name "${MODEL}_bfloat16_${DEVICE}_fla" || echo "run 2 (fla): exit $?"
 fi
 # The training input pipeline (video decoding with 0..2 DataLoader workers, the preprocessor stage by
 # stage with its device step on the GPU) against the model's step.
-timeout 240 "$PYTHON" -m lerobot_cotinyvla.cli bench --what input --device "$DEVICE" --out "$OUT" \
+timeout 240 "$PYTHON" -m lerobot_cotinyvla.cli bench --what input --device "$DEVICE" --out "$OUT" --overwrite \
   --name "input_pipeline_$DEVICE" || echo "input pipeline: exit $?"

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import torch
 
 from lerobot_cotinyvla.data.cot_columns import episode_rows
@@ -74,3 +79,16 @@ def env_observation(image_size: int = 64, seed: int = 0, task: str = "pick up th
         "observation.state": torch.randn(1, 8, generator=generator),
         "task": [task],
     }
+
+
+def run_lerobot_eval(flags: list[str], timeout: int = 1800) -> subprocess.CompletedProcess:
+    """`lerobot-eval FLAGS` in a fresh process, offline; fails the test with its output's tail on an error."""
+    result = subprocess.run(
+        [str(Path(sys.executable).with_name("lerobot-eval")), *flags],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=dict(os.environ, HF_HUB_OFFLINE="1"),
+    )
+    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    return result

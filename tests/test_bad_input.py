@@ -165,3 +165,24 @@ def test_the_no_cot_ablation_swaps_in_the_datasets_paraphrases(make_config, stat
     inputs, _ = policy.training_streams.build(preprocessor(raw))
     text = policy.model.layout.tokenizer.decode(inputs.input_ids[0])
     assert "Instruction: could you " in text or "Instruction: please " in text
+
+
+@pytest.mark.parametrize(
+    ("frame", "message"),
+    [
+        (
+            lambda f: (f * 255).to(torch.uint8),
+            r"observation.images.image: expected float frames in \[0, 1\].*torch.uint8",
+        ),
+        (lambda f: f * 255, r"observation.images.image: .*got values in \[\d.*, 2\d\d.*\].*divide 0-255 frames by 255"),
+    ],
+    ids=["uint8", "float_0_255"],
+)
+def test_frames_outside_lerobots_image_convention_are_refused(make_config, stats, frame, message):
+    """A 0-255 frame was clamped to an all-white image before; now it is refused, naming key and range."""
+    preprocessor, _ = make_cotinyvla_pre_post_processors(make_config(), stats)
+    observation = env_observation()
+    preprocessor(dict(observation))  # LeRobot's convention, float in [0, 1], passes
+    observation[THIRD] = frame(observation[THIRD])
+    with pytest.raises(ValueError, match=message):
+        preprocessor(observation)

@@ -45,3 +45,41 @@ def test_tiny_backbone_replaces_its_own_folder_only_when_asked(tmp_path):
         [COTINYVLA, "tiny-backbone", str(folder), "--seed", "1", "--overwrite"], check=True, capture_output=True
     )
     assert (folder / ".cotinyvla-tiny-backbone").read_text() == "seed 1\n"
+
+
+def test_an_input_check_prints_one_line_and_names_the_argument(tmp_path):
+    result = subprocess.run(
+        [COTINYVLA, "bench", "--model", "tiny", "--what", "loop", "--chunks", "1", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert "cotinyvla bench: error: chunks:" in result.stderr and "expected >= 2" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_an_error_from_inside_a_library_keeps_its_traceback(monkeypatch, tmp_path):
+    """Only the project's own input errors become one-line messages: a ValueError from torch, numpy or
+    LeRobot is a bug to report, not bad input, and must not be disguised as one."""
+    import pytest
+
+    from lerobot_cotinyvla import cli, quickstart
+
+    def fails_inside_a_library(*args, **kwargs):
+        raise ValueError("no median for empty data")
+
+    monkeypatch.setattr(quickstart, "quickstart", fails_inside_a_library)
+    with pytest.raises(ValueError, match="no median"):
+        cli.main(["quickstart", "--output", str(tmp_path / "qs")])
+
+
+def test_bench_refuses_to_replace_a_result_file_unless_told(tmp_path):
+    """The committed results in benchmarks/results/ must not be overwritten by a default run."""
+    result_file = tmp_path / "tiny_float32_cpu.md"
+    result_file.write_text("committed result\n")
+    command = [COTINYVLA, "bench", "--model", "tiny", "--what", "loop", "--chunks", "2", "--out", str(tmp_path)]
+    refused = subprocess.run(command, capture_output=True, text=True)
+    assert refused.returncode == 2 and "--overwrite" in refused.stderr
+    assert result_file.read_text() == "committed result\n"
+    subprocess.run([*command, "--overwrite"], capture_output=True, text=True, check=True)
+    assert "committed result" not in result_file.read_text()

@@ -24,14 +24,31 @@ def run(args: list[str], cwd: Path) -> str:
     return output
 
 
-def logged(output: str, key: str) -> list[float]:
-    return [float(v) for v in re.findall(rf"{key}:([0-9.]+)", output)]
+def logged(output: str, key: str, lines: int) -> list[float]:
+    """The values of ``key`` on lerobot-train's log lines; there must be one per logged step."""
+    values = [float(v) for v in re.findall(rf"{key}:([0-9.]+)", output)]
+    assert len(values) == lines, f"{key}: expected on {lines} log line(s), found {len(values)}"
+    return values
 
 
 def test_policy_type_is_discovered_in_a_fresh_process():
     result = subprocess.run([LEROBOT_TRAIN, "--policy.type=cotinyvla", "--help"], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "--policy.frames_per_view" in result.stdout and "--policy.use_think" in result.stdout
+
+
+def test_the_plugin_module_registers_every_processor_step_a_checkpoint_names():
+    """LeRobot's plugin discovery imports only `lerobot_policy_cotinyvla`: loading a checkpoint's processors
+    (before any policy class is built) must find our steps in LeRobot's registry."""
+    probe = (
+        "import lerobot_policy_cotinyvla\n"
+        "from lerobot.processor import ProcessorStepRegistry\n"
+        "print(sorted(n for n in ProcessorStepRegistry.list() if n.startswith('cotinyvla_')))"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+    steps = ["cotinyvla_frame_history", "cotinyvla_instruction", "cotinyvla_resize_frames", "cotinyvla_vision_patches"]
+    assert all(step in result.stdout for step in steps), result.stdout
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +73,8 @@ def trained(tmp_path_factory, tiny_backbone, dataset_root):
 
 def test_training_steps_see_the_cot_labels(trained):
     _, output = trained
-    assert len(logged(output, "action_l1")) == 3
-    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
+    logged(output, "action_l1", 3)
+    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens", 3))
 
 
 def test_checkpoint_holds_the_tokenizer_and_backbone_architecture(trained):
@@ -82,7 +99,7 @@ def test_checkpoint_trains_on_with_policy_path(trained, dataset_root, tmp_path):
         ],
         cwd=tmp_path,
     )
-    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
+    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens", 2))
     assert (tmp_path / "finetune" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
 
 
@@ -96,7 +113,7 @@ def test_resume_continues_from_the_last_step(trained):
 
     resumed = CoTinyVLAPolicy.from_pretrained(work / "run" / "checkpoints" / "000005" / "pretrained_model")
     assert resumed.training_streams.step == 5  # 3 steps before the resume, 2 after: the draws continue
-    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
+    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens", 2))
 
 
 def test_bfloat16_training_keeps_float32_weights_that_every_step_moves(tmp_path, tiny_backbone, dataset_root):

@@ -44,7 +44,7 @@ def test_tiny_policy_memorises_four_samples(tmp_path, tiny_backbone):
         ],
         cwd=tmp_path,
     )
-    action_l1, reasoning_ce = logged(output, "action_l1"), logged(output, "reasoning_ce")
-    assert len(action_l1) == STEPS // 10 and all(tokens > 0 for tokens in logged(output, "reasoning_tokens"))
+    action_l1, reasoning_ce = logged(output, "action_l1", STEPS // 10), logged(output, "reasoning_ce", STEPS // 10)
+    assert all(tokens > 0 for tokens in logged(output, "reasoning_tokens", STEPS // 10))
     assert action_l1[-1] < ACTION_L1_BELOW < action_l1[0], action_l1
     assert reasoning_ce[-1] < REASONING_CE_BELOW < reasoning_ce[0], reasoning_ce

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
+from helpers import run_lerobot_eval
 from rapidfuzz.distance import Levenshtein
 
 from lerobot_cotinyvla.envs.libero import prepare_libero
@@ -161,8 +160,7 @@ def robust_eval(checkpoint: Path, out: Path, axis: str, level: str) -> dict:
     """lerobot-eval of ``checkpoint`` over the cells of ``axis`` x ``level`` on libero_spatial task 0: its
     eval_info.json."""
     prepare_libero()
-    command = [
-        str(Path(sys.executable).with_name("lerobot-eval")),
+    flags = [
         f"--policy.path={checkpoint}",
         "--policy.device=cpu",
         "--env.type=cotinyvla_libero_robust",
@@ -179,10 +177,7 @@ def robust_eval(checkpoint: Path, out: Path, axis: str, level: str) -> dict:
         "--eval.batch_size=1",
         f"--output_dir={out}",
     ]
-    result = subprocess.run(
-        command, capture_output=True, text=True, timeout=1800, env=dict(os.environ, HF_HUB_OFFLINE="1")
-    )
-    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    run_lerobot_eval(flags)
     return json.loads((out / "eval_info.json").read_text())
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 from lerobot_cotinyvla.data.annotate_command import add_annotate_command
-
-LIBERO_SUITE_CHOICES = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
+from lerobot_cotinyvla.errors import InputError
 
 
 def _tiny_backbone(args: argparse.Namespace) -> None:
@@ -20,7 +20,6 @@ def _demos(args: argparse.Namespace) -> None:
 
     from lerobot_cotinyvla.data.demos import expert_task_ids, record_demos, success_table
     from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
-    from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
 
     suites = LIBERO_SUITES if args.suite == "all" else (args.suite,)
     tasks = [(suite, task_id) for suite in suites for task_id in (args.task_ids or expert_task_ids(suite))]
@@ -101,7 +100,7 @@ def _report(args: argparse.Namespace) -> None:
     for item in args.input_config or []:
         run, _, config = item.rpartition("=")
         if not run:
-            raise ValueError(f"--input-config: expected RUN=CONFIG (e.g. outputs/eval/four_frames=4+4), got {item!r}")
+            raise InputError(f"--input-config: expected RUN=CONFIG (e.g. outputs/eval/four_frames=4+4), got {item!r}")
         configs[run] = config
     report = build_report(
         args.runs,
@@ -128,7 +127,7 @@ def _add_commands(subcommands) -> None:
     parser.add_argument(
         "--suite",
         default="all",
-        choices=["all", "libero_spatial", "libero_object", "libero_goal", "libero_10", "franka_kitchen"],
+        choices=["all", *LIBERO_SUITES, "franka_kitchen"],
         help="all: the four LIBERO suites; franka_kitchen: its scripted sub-tasks (state and actions 9-dim)",
     )
     parser.add_argument("--task-ids", type=int, nargs="+", help="default: every pick-and-place task of the suite")
@@ -182,7 +181,8 @@ def _add_commands(subcommands) -> None:
     parser.add_argument(
         "--compile-backend", help="also run the schema engine with compiled generation passes (e.g. inductor)"
     )
-    parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--out", default="outputs/bench", help="folder for NAME.json and NAME.md")
+    parser.add_argument("--overwrite", action="store_true", help="replace result files of that name in --out")
     parser.add_argument("--name", help="result file name (default MODEL_DTYPE_DEVICE)")
     parser.set_defaults(run=_bench)
 
@@ -192,8 +192,8 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--tasks", type=int, default=2, help="tasks 0..N-1 of the suite to record")
     parser.add_argument("--episodes-per-task", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
-    parser.add_argument("--steps", type=int, default=200, help="training steps")
-    parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=800, help="training steps")
+    parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument(
         "--eval-max-steps", type=int, default=250, help="step cap of each closed-loop episode (the recording's cap)"
     )
@@ -201,7 +201,9 @@ def _add_commands(subcommands) -> None:
     parser.add_argument(
         "--held-out-episodes", type=int, default=0, help="also evaluate this many init states per task not recorded"
     )
-    parser.add_argument("--model-image-size", type=int, default=64, help="frame size into the model (demos: 128)")
+    parser.add_argument(
+        "--model-image-size", type=int, default=64, help="frame size into the model and of the recorded cameras"
+    )
     parser.set_defaults(run=_quickstart)
 
     parser = subcommands.add_parser(
@@ -237,7 +239,7 @@ def _add_commands(subcommands) -> None:
         "robustness-grid", help="one third-person frame per axis and level of the offline robustness suite (PNG)"
     )
     parser.add_argument("--out", required=True, help="the .png to write (an existing file is refused)")
-    parser.add_argument("--suite", default="libero_spatial", choices=LIBERO_SUITE_CHOICES)
+    parser.add_argument("--suite", default="libero_spatial", choices=LIBERO_SUITES)
     parser.add_argument("--task-id", type=int, default=0)
     parser.add_argument("--axes", default="all", help="'all' or a comma list of axes (rows)")
     parser.add_argument("--levels", default="1,3,5", help="comma list of levels 1-5 (columns after the stock frame)")
@@ -247,7 +249,7 @@ def _add_commands(subcommands) -> None:
     parser = subcommands.add_parser("libero-plus", help="LIBERO-Plus: shard configs for lerobot-eval, merge of shards")
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     shards = actions.add_parser("shards", help="one lerobot-eval config file per task-id range of a suite")
-    shards.add_argument("--suite", required=True, choices=LIBERO_SUITE_CHOICES)
+    shards.add_argument("--suite", required=True, choices=LIBERO_SUITES)
     shards.add_argument("--shards", type=int, required=True, help="number of task-id ranges (processes or machines)")
     shards.add_argument("--out", required=True, help="folder for the shard configs (existing files are refused)")
     shards.add_argument("--image-size", type=int, default=256, help="render size (your training data's)")
@@ -288,10 +290,13 @@ def _bench(args: argparse.Namespace) -> None:
 
     from lerobot_cotinyvla.bench.closed_loop import bench_policy, closed_loop_benchmark
     from lerobot_cotinyvla.bench.forward_profile import forward_profile
-    from lerobot_cotinyvla.bench.report import environment, write_report
+    from lerobot_cotinyvla.bench.report import check_report_is_new, environment, write_report
     from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
-    backbone = args.backbone or str(write_tiny_backbone(Path(tempfile.mkdtemp()) / "tiny-qwen3.5"))
+    name = args.name or f"{args.model}_{args.dtype}_{args.device}"
+    check_report_is_new(Path(args.out), name, args.overwrite)  # before minutes of measuring, not after
+    scratch = tempfile.TemporaryDirectory(prefix="cotinyvla-bench-")  # removed when the command ends
+    backbone = args.backbone or str(write_tiny_backbone(Path(scratch.name) / "tiny-qwen3.5"))
     if args.threads:
         import torch
 
@@ -311,10 +316,9 @@ def _bench(args: argparse.Namespace) -> None:
     if "input" in args.what:
         from lerobot_cotinyvla.bench.input_pipeline import input_pipeline_benchmark, write_video_dataset
 
-        dataset = write_video_dataset(Path(tempfile.mkdtemp()) / "video_dataset")
+        dataset = write_video_dataset(Path(scratch.name) / "video_dataset")
         report["input_pipeline"] = input_pipeline_benchmark(backbone, dataset, device=args.device)
-    name = args.name or f"{args.model}_{args.dtype}_{args.device}"
-    for path in write_report(report, Path(args.out), name):
+    for path in write_report(report, Path(args.out), name, overwrite=args.overwrite):
         print(path)
     print(Path(args.out, f"{name}.md").read_text())
 
@@ -326,7 +330,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         args.run(args)
-    except (FileExistsError, FileNotFoundError, ValueError) as error:  # bad input: say what, no traceback
+    except InputError as error:  # the project's own input checks: say what, no traceback; anything else keeps its
         parser.exit(2, f"cotinyvla {args.command}: error: {error}\n")
 
 

@@ -13,6 +13,7 @@ training and evaluation.
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -21,10 +22,25 @@ from pathlib import Path
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.demos import record_demos, success_table
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
+from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
+from lerobot_cotinyvla.errors import OutputExistsError
 from lerobot_cotinyvla.eval.closed_loop import evaluate_checkpoint, write_closed_loop_report
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
-RECORDED_IMAGE_SIZE = 128  # the demos' camera size; evaluation renders at the same size
+# The CPU preset: what the quickstart's policy changes from the paper's defaults (which stay the defaults
+# for the real backbone), each chosen by measurement on 2 cores (docs/training.md, "The CPU preset").
+CPU_PRESET = {
+    # A random tiny backbone learns from scratch: the paper's 2e-5 / 1e-4 are rates for fine-tuning a
+    # pretrained one and barely move it; 1e-3 / 3e-3 fit the THINK in a few hundred steps.
+    "policy.optimizer_lr_backbone": 1e-3,
+    "policy.optimizer_lr_heads": 3e-3,
+    "policy.scheduler_decay": "cosine",  # a short run ends at a low rate: the fit is much tighter at its end
+    # 256-wide heads on the 64-wide backbone: 64-wide ones left the action L1 half again as high.
+    "policy.proprio_hidden_dim": 256,
+    "policy.action_head_hidden_dim": 256,
+}
+# The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
+QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
 _LOSS_LINE = re.compile(r"step:(?P<step>\d+\S*) .*?loss:(?P<loss>[0-9.]+)")
 
 
@@ -44,14 +60,9 @@ def train_command(
         f"--policy.backbone={backbone}",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
-        "--policy.proprio_hidden_dim=64",
         # 64x64 frames (4 vision tokens each, the paper uses 224x224: 49) keep 8+8 frames affordable on 2 cores.
         f"--policy.image_size={model_image_size}",
-        "--policy.action_head_hidden_dim=64",
-        # A random tiny backbone learns from scratch: the paper's 2e-5 / 1e-4 are rates for fine-tuning a
-        # pretrained one, and barely move it (docs/training.md has the measured runs).
-        "--policy.optimizer_lr_backbone=3e-4",
-        "--policy.optimizer_lr_heads=1e-3",
+        *(f"--{name}={value}" for name, value in CPU_PRESET.items()),
         "--dataset.repo_id=local/cotinyvla_libero_demos",
         f"--dataset.root={dataset}",
         f"--steps={steps}",
@@ -65,11 +76,17 @@ def train_command(
 
 
 def run_training(command: list[str], log_path: Path) -> list[tuple[int, float]]:
-    """Run lerobot-train, echo its output, keep it in ``log_path``; returns the logged (step, loss)."""
+    """Run lerobot-train, echo its output, keep it in ``log_path``; returns the logged (step, loss).
+
+    One compute thread unless the caller's environment sets one: the data-loading worker decodes the
+    next batch on the other core, where two threads made the step and the worker fight over two cores
+    (0.87 s a step at batch 8 on 2 cores against 0.5 s).
+    """
     losses = []
+    env = {"OMP_NUM_THREADS": "1", **os.environ}
     with (
         log_path.open("w") as log,
-        subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as process,
+        subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env) as process,
     ):
         for line in process.stdout:
             log.write(line)
@@ -127,23 +144,24 @@ def quickstart(
             [(suite, task_id) for task_id in range(tasks)],
             episodes_per_task=episodes_per_task,
             max_steps=max_steps,
-            image_size=RECORDED_IMAGE_SIZE,
+            image_size=model_image_size,  # the model's frame size: no resize, a quarter of the pixels to decode
             noisy_repeats=noisy_repeats,
+            expert=QUICKSTART_EXPERT,
         )
         print(success_table(results))
     else:
         print(f"[2/6] reusing the recording in {dataset}", flush=True)
-    print("[3/6] rule-teacher PLAN/THINK columns and 20 paraphrases per instruction", flush=True)
+    print("[3/6] rule-teacher PLAN, a THINK per chunk and 20 paraphrases per instruction", flush=True)
     annotate(
         dataset,
-        rule_labeller(),
+        rule_labeller(every_chunk=True),
         paraphrases=lambda task: paraphrases_for(task, seed=42),
         known_instructions=set(libero_instructions()),
     )
     print(f"[4/6] lerobot-train --policy.type=cotinyvla for {train_steps} steps", flush=True)
     train_dir = output / "train"
     if train_dir.exists():
-        raise FileExistsError(f"{train_dir} exists from an earlier run; remove it or choose another output folder")
+        raise OutputExistsError(f"{train_dir} exists from an earlier run; remove it or choose another output folder")
     command = train_command(backbone, dataset, train_dir, train_steps, batch_size, model_image_size)
     losses = run_training(command, output / "train.log")
     curve = output / "loss_curve.png"
@@ -159,7 +177,7 @@ def quickstart(
         task_ids=list(range(tasks)),
         episodes_per_task=episodes_per_task + held_out_episodes,
         episode_length=eval_max_steps,
-        image_size=RECORDED_IMAGE_SIZE,
+        image_size=model_image_size,
         trained_init_states=episodes_per_task,
     )
     report = write_closed_loop_report(result, output / "eval")

@@ -16,6 +16,8 @@ import enum
 import re
 from dataclasses import dataclass
 
+from lerobot_cotinyvla.errors import InputError
+
 # Control tokens added to the backbone vocabulary. Qwen3.5 already owns `<think>`/`</think>` and its
 # chat template emits an empty think block, so we use `<|...|>` names that no Qwen3.5 tokenizer or
 # template produces; they can therefore never be confused with the backbone's own reasoning markup.
@@ -57,7 +59,7 @@ def gripper_gap_from_state(state: list[float] | tuple[float, ...]) -> float:
         return float(state[6]) - float(state[7])
     if len(state) == 9:
         return float(state[7]) + float(state[8])
-    raise ValueError(
+    raise InputError(
         f"observation.state: expected 8 values (LIBERO layout) or 9 (Franka Kitchen layout), got {len(state)}"
     )
 

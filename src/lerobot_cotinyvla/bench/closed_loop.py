@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from lerobot_cotinyvla.bench.straightforward import StraightforwardLoop
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
 from lerobot_cotinyvla.policy.inference.records import STAGES
 from lerobot_cotinyvla.policy.kernels.prepacked_linear import prepacked_linears, stock_linears
@@ -112,6 +113,10 @@ def closed_loop_benchmark(policy: CoTinyVLAPolicy, chunks: int = 4, compile_back
     episode of two chunks, so that compiling (reported as ``compile_warmup_s``) stays out of the
     measured latencies.
     """
+    if chunks < 2:
+        raise InputError(
+            f"chunks: the steady-state latency needs a chunk after the initial one; got {chunks}, expected >= 2"
+        )
     config = policy.config
     steps = chunks * config.n_action_steps
     batches = synthetic_batches(policy, steps + 1)[:steps]

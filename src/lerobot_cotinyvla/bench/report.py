@@ -8,6 +8,8 @@ from pathlib import Path
 
 import torch
 
+from lerobot_cotinyvla.errors import OutputExistsError
+
 
 def environment() -> dict:
     return {
@@ -99,7 +101,17 @@ def markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(report: dict, out_dir: Path, name: str) -> tuple[Path, Path]:
+def check_report_is_new(out_dir: Path, name: str, overwrite: bool) -> None:
+    """Refuse to replace result files (the committed ones in benchmarks/results/ among them) unasked."""
+    existing = [p for p in (out_dir / f"{name}.json", out_dir / f"{name}.md") if p.exists()]
+    if existing and not overwrite:
+        raise OutputExistsError(
+            f"--out: {', '.join(map(str, existing))} exist(s); pass --overwrite to replace, or choose --out / --name"
+        )
+
+
+def write_report(report: dict, out_dir: Path, name: str, overwrite: bool = False) -> tuple[Path, Path]:
+    check_report_is_new(out_dir, name, overwrite)
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = out_dir / f"{name}.json", out_dir / f"{name}.md"
     json_path.write_text(json.dumps(report, indent=2) + "\n")

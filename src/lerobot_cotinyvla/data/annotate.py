@@ -32,6 +32,7 @@ from lerobot_cotinyvla.data.cot_columns import (
     labelled_chunk_starts,
     write_cot_columns,
 )
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.reasoning import gripper_gap_from_state, gripper_state_from_gap
 
 logger = logging.getLogger(__name__)
@@ -67,7 +68,7 @@ def source_digest(*modules) -> str:
 def dataset_info(root: Path) -> dict:
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():
-        raise FileNotFoundError(f"{root}: no meta/info.json; expected a LeRobotDataset v3 folder")
+        raise InputNotFoundError(f"{root}: no meta/info.json; expected a LeRobotDataset v3 folder")
     return json.loads(info_path.read_text())
 
 
@@ -76,13 +77,13 @@ def check_libero_layout(info: dict, root: Path) -> None:
     for key, what in ((THIRD_PERSON_KEY, "third-person camera"), (WRIST_KEY, "wrist camera")):
         if key not in features:
             cameras = sorted(k for k in features if k.startswith("observation.images"))
-            raise ValueError(
+            raise InputError(
                 f"{root}: no {what} '{key}' (cameras: {cameras}); CoTinyVLA's LIBERO layout needs both "
                 f"'{THIRD_PERSON_KEY}' and '{WRIST_KEY}'; rename the dataset's features first"
             )
     state = features.get("observation.state")
     if state is None or tuple(state["shape"]) not in ((8,), (9,)):
-        raise ValueError(
+        raise InputError(
             f"{root}: 'observation.state' must be LIBERO's 8-dim state or Franka Kitchen's 9 joints, got {state}"
         )
 
@@ -100,7 +101,7 @@ def read_episodes(root: Path) -> list[Episode]:
             table["episode_index"], table["task_index"], table["index"], table["observation.state"], strict=True
         ):
             if task_index not in task_by_index:
-                raise ValueError(f"{path}: episode {episode} has task_index {task_index} missing from meta/tasks")
+                raise InputError(f"{path}: episode {episode} has task_index {task_index} missing from meta/tasks")
             entry = rows.setdefault(episode, {"task": task_by_index[task_index], "states": [], "first": index})
             entry["states"].append(state)
             entry["first"] = min(entry["first"], index)
@@ -113,7 +114,7 @@ def read_episodes(root: Path) -> list[Episode]:
 def check_known_instructions(episodes: list[Episode], known: set[str]) -> None:
     unknown = sorted({e.instruction for e in episodes} - known)
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"task string(s) {unknown} are not among LIBERO's 40 instructions or Franka Kitchen's 7; the "
             "paraphrase lexicon covers those only (pass --no-paraphrases to annotate PLAN/THINK alone)"
         )
@@ -129,7 +130,7 @@ class Journal:
         self.folder = folder
         marker = folder / self.FINGERPRINT
         if folder.is_dir() and any(folder.iterdir()) and not marker.is_file():
-            raise FileExistsError(f"journal: {folder} holds files but no {self.FINGERPRINT}; not a journal of ours")
+            raise OutputExistsError(f"journal: {folder} holds files but no {self.FINGERPRINT}; not a journal of ours")
         folder.mkdir(parents=True, exist_ok=True)
         try:  # first of several shards to start: write it; the others compare
             with marker.open("x") as file:
@@ -137,7 +138,7 @@ class Journal:
         except FileExistsError:
             saved = json.loads(marker.read_text())
             if saved != fingerprint:
-                raise ValueError(
+                raise InputError(
                     f"journal: {folder} holds labels of teacher {saved}, not of this run's {fingerprint}; a changed "
                     "teacher or prompt must not reuse them: move the journal away or pass --journal NEW_DIR"
                 ) from None
@@ -165,7 +166,7 @@ class Journal:
         for episode in sorted(source.done()):
             if episode in self.done():
                 if self.read(episode) != source.read(episode):
-                    raise ValueError(f"journal: episode {episode} is labelled differently in {other} and {self.folder}")
+                    raise InputError(f"journal: episode {episode} is labelled differently in {other} and {self.folder}")
                 continue
             self.write(episode, *source.read(episode))
             new += 1
@@ -198,7 +199,7 @@ def annotate(
     """
     root = Path(root)
     if shard is not None and not 0 <= shard[0] < shard[1]:
-        raise ValueError(f"shard: expected I/N with 0 <= I < N, got {shard[0]}/{shard[1]}")
+        raise InputError(f"shard: expected I/N with 0 <= I < N, got {shard[0]}/{shard[1]}")
     finish_interrupted_write(root)  # a crashed write's moves, before anything reads the dataset
     episodes = read_episodes(root)
     if known_instructions is not None:

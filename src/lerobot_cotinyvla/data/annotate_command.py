@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from lerobot_cotinyvla.errors import InputError
+
 
 def add_annotate_command(subcommands) -> None:
     parser = subcommands.add_parser("annotate", help="write PLAN/THINK and paraphrase columns into a dataset")
@@ -88,7 +90,7 @@ def run_annotate(args: argparse.Namespace) -> None:
         except ValueError:
             shard = ()
         if len(shard) != 2:
-            raise ValueError(f"--shard: expected I/N (e.g. 0/4), got {args.shard!r}")
+            raise InputError(f"--shard: expected I/N (e.g. 0/4), got {args.shard!r}")
     count = annotate(
         root,
         labeller,

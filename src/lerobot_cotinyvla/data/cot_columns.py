@@ -32,6 +32,7 @@ from lerobot.datasets.language import (
 )
 from lerobot.datasets.language_render import active_at
 
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 from lerobot_cotinyvla.reasoning import format_plan, parse_plan, parse_think
 
 INFO_PATH = Path("meta/info.json")
@@ -90,7 +91,7 @@ def write_cot_columns(root: str | Path, rows_by_episode: dict[int, list[dict]]) 
     info = json.loads((root / INFO_PATH).read_text())
     data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
     if not data_files:
-        raise FileNotFoundError(f"{root} has no data/chunk-*/file-*.parquet files: not a LeRobotDataset v3")
+        raise InputNotFoundError(f"{root} has no data/chunk-*/file-*.parquet files: not a LeRobotDataset v3")
     staged: list[tuple[Path, Path]] = []
     try:
         for path in data_files:
@@ -186,7 +187,7 @@ class CoTLabelIndex:
         rows_by_episode: dict[int, list[dict]] = {}
         for path in sorted((Path(root) / "data").glob("chunk-*/file-*.parquet")):
             if LANGUAGE_PERSISTENT not in pq.read_schema(path).names:
-                raise ValueError(f"{path}: no '{LANGUAGE_PERSISTENT}' column; annotate the dataset first")
+                raise InputError(f"{path}: no '{LANGUAGE_PERSISTENT}' column; annotate the dataset first")
             table = pq.read_table(path, columns=["episode_index", LANGUAGE_PERSISTENT])
             episodes = table.column("episode_index").to_pylist()
             column = table.column(LANGUAGE_PERSISTENT)

@@ -39,6 +39,7 @@ from lerobot_cotinyvla.data.rule_teacher import plan_units
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert
 from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS, KitchenTaskEnv
 from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, suite_instructions
+from lerobot_cotinyvla.errors import InputError, OutputExistsError
 
 THIRD_PERSON_KEY = "observation.images.image"
 WRIST_KEY = "observation.images.image2"
@@ -140,22 +141,22 @@ def record_demos(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if noisy_repeats < 0 or (noisy_repeats and not 0 < action_noise <= 1):
-        raise ValueError(
+        raise InputError(
             f"noisy_repeats={noisy_repeats}, action_noise={action_noise}: expected noisy_repeats >= 0 and, "
             "with repeats, 0 < action_noise <= 1 (the noise's standard deviation in the env's action units)"
         )
     kitchen = {suite == KITCHEN_SUITE for suite, _ in tasks}
     if len(kitchen) > 1:
-        raise ValueError(
+        raise InputError(
             f"tasks: {KITCHEN_SUITE} and LIBERO tasks have different state and action sizes; record them into "
             "separate datasets"
         )
     kitchen = kitchen == {True}
     if kitchen and noisy_repeats:
-        raise ValueError(f"noisy_repeats: {KITCHEN_SUITE} episodes are recorded clean only; got {noisy_repeats}")
+        raise InputError(f"noisy_repeats: {KITCHEN_SUITE} episodes are recorded clean only; got {noisy_repeats}")
     root = Path(root)
     if root.exists():
-        raise FileExistsError(f"{root} exists; choose a new dataset folder or remove it")
+        raise OutputExistsError(f"{root} exists; choose a new dataset folder or remove it")
     root.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.partial-", dir=root.parent)) / "dataset"
     results: list[EpisodeResult] = []

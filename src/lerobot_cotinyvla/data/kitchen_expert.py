@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lerobot_cotinyvla.errors import InputError
+
 ARM_JOINTS = 7
 # Velocity action 1.0 commands 2 rad/s (or m/s) for one 0.08 s control step (gymnasium_robotics' FrankaRobot).
 ACTION_SCALE = 2.0
@@ -78,7 +80,7 @@ class KitchenExpert:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, task: str):
         if task not in SCRIPTS:
-            raise ValueError(f"task: the Kitchen expert has scripts for {sorted(SCRIPTS)}, not {task!r}")
+            raise InputError(f"task: the Kitchen expert has scripts for {sorted(SCRIPTS)}, not {task!r}")
         self.model, self.data, self.script = model, data, SCRIPTS[task]
         self.site = model.site("end_effector").id
         self.anchor = data.site_xpos[model.site(self.script.site).id].copy()

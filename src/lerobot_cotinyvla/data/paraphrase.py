@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 from rapidfuzz.distance import Levenshtein
 
+from lerobot_cotinyvla.errors import InputError
+
 PARAPHRASES_PER_INSTRUCTION = 20
 REGISTER_MARKER_PROBABILITY = 1 / 6
 # Probabilities of keeping a phrase as it is (tuned so the set's statistics sit near the paper's).
@@ -147,7 +149,7 @@ def leading_verb(instruction: str) -> str:
     for verb in sorted(VERBS, key=len, reverse=True):
         if instruction.startswith(verb + " "):
             return verb
-    raise ValueError(f"instruction {instruction!r} starts with no verb of the controlled vocabulary {list(VERBS)}")
+    raise InputError(f"instruction {instruction!r} starts with no verb of the controlled vocabulary {list(VERBS)}")
 
 
 def object_mentions(instruction: str) -> list[str]:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lerobot_cotinyvla.data.cot_columns import labelled_chunk_starts
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.reasoning import GripperState, Think, gripper_gap_from_state, gripper_state_from_gap
 
 _CLAUSE_VERBS = ("pick up", "place", "put", "open", "close", "turn on", "push")
@@ -121,7 +122,7 @@ def plan_units(instruction: str) -> list[list[Subgoal]]:
         if clause.startswith(("place it ", "put it ")) and held is not None:
             split = _split_relation(" " + clause.split(" ", 2)[2])
             if split is None:
-                raise ValueError(f"cannot read where to place the object in {clause!r}")
+                raise InputError(f"cannot read where to place the object in {clause!r}")
             _, relation, target = split
             units.append(pick_place(held, relation, target))
             held, last_target = None, target
@@ -132,7 +133,7 @@ def plan_units(instruction: str) -> list[list[Subgoal]]:
                 continue
             split = _split_relation(" " + body)
             if split is None:
-                raise ValueError(f"cannot read the object and target of {clause!r}")
+                raise InputError(f"cannot read the object and target of {clause!r}")
             obj, relation, target = split
             target = last_target if target == "it" and last_target else target
             if obj.startswith("both "):
@@ -157,12 +158,12 @@ def plan_units(instruction: str) -> list[list[Subgoal]]:
         elif clause.startswith("push "):
             split = re.match(r"push (?:the )?(?P<obj>.+?) (?P<dest>to .+)$", clause)
             if split is None:
-                raise ValueError(f"cannot read what to push where in {clause!r}")
+                raise InputError(f"cannot read what to push where in {clause!r}")
             units.append(push(split["obj"], split["dest"]))
         else:
-            raise ValueError(f"the rule teacher cannot read the clause {clause!r} of {instruction!r}")
+            raise InputError(f"the rule teacher cannot read the clause {clause!r} of {instruction!r}")
     if held is not None:
-        raise ValueError(f"{instruction!r} picks up the {held} but never places it")
+        raise InputError(f"{instruction!r} picks up the {held} but never places it")
     return units
 
 

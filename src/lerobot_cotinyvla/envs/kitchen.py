@@ -30,6 +30,8 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
+from lerobot_cotinyvla.errors import InputError
+
 ENV_TYPE = "cotinyvla_kitchen"
 KITCHEN_SUITE = "franka_kitchen"
 KITCHEN_FPS = 12
@@ -59,7 +61,7 @@ def kitchen_instructions() -> list[str]:
 def check_task_id(task_id: int) -> None:
     if not 0 <= task_id < len(KITCHEN_TASKS):
         names = ", ".join(f"{i}: {name}" for i, (name, _) in enumerate(KITCHEN_TASKS))
-        raise ValueError(f"task_ids: {task_id} is not a Franka Kitchen task id (expected one of {names})")
+        raise InputError(f"task_ids: {task_id} is not a Franka Kitchen task id (expected one of {names})")
 
 
 class KitchenTaskEnv(gym.Env):
@@ -175,9 +177,9 @@ class CoTinyVLAKitchenEnv(EnvConfig):
 
     def __post_init__(self):
         if self.task != KITCHEN_SUITE:
-            raise ValueError(f"task: {ENV_TYPE} has one suite, {KITCHEN_SUITE!r}; got {self.task!r}")
+            raise InputError(f"task: {ENV_TYPE} has one suite, {KITCHEN_SUITE!r}; got {self.task!r}")
         if self.observation_height != self.observation_width:
-            raise ValueError(
+            raise InputError(
                 f"observation_height/observation_width: square frames expected, got "
                 f"{self.observation_height}x{self.observation_width}"
             )

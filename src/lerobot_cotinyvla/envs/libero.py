@@ -15,6 +15,8 @@ import numpy as np
 import torch
 import yaml
 
+from lerobot_cotinyvla.errors import InputNotFoundError
+
 LIBERO_ASSETS_ENV = "COTINYVLA_LIBERO_ASSETS"
 LIBERO_CACHE_ASSETS = Path("~/.cache/libero/assets").expanduser()
 
@@ -27,7 +29,7 @@ def prepare_libero(assets: str | Path | None = None) -> None:
     if assets is not None:
         assets = Path(assets).resolve()
         if not (assets / "stable_scanned_objects").is_dir():
-            raise FileNotFoundError(f"{assets}: not a LIBERO asset folder (no stable_scanned_objects/)")
+            raise InputNotFoundError(f"{assets}: not a LIBERO asset folder (no stable_scanned_objects/)")
         LIBERO_CACHE_ASSETS.parent.mkdir(parents=True, exist_ok=True)
         if LIBERO_CACHE_ASSETS.is_symlink() or not LIBERO_CACHE_ASSETS.exists():
             LIBERO_CACHE_ASSETS.unlink(missing_ok=True)

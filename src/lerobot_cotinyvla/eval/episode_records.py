@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection, write_think_video
 from lerobot_cotinyvla.policy.inference.records import ChunkRecord, listen_to_chunks
 from lerobot_cotinyvla.reasoning import ReasoningFormatError, gripper_state_from_gap, parse_plan, parse_think
@@ -57,7 +58,9 @@ class EpisodeRecorder:
         self.root = Path(root)
         self.file = self.root / RECORDS_FILE
         if self.file.exists():
-            raise FileExistsError(f"records_dir: {self.file} holds an earlier run's records; choose a new records_dir")
+            raise OutputExistsError(
+                f"records_dir: {self.file} holds an earlier run's records; choose a new records_dir"
+            )
         self.root.mkdir(parents=True, exist_ok=True)
         self.file.touch()
         self.videos = videos
@@ -147,11 +150,11 @@ def read_records(path: str | Path) -> list[dict]:
     path = Path(path)
     file = path / RECORDS_FILE if path.is_dir() else path
     if not file.is_file():
-        raise FileNotFoundError(f"{path}: no {RECORDS_FILE} (write it with --env.records_dir)")
+        raise InputNotFoundError(f"{path}: no {RECORDS_FILE} (write it with --env.records_dir)")
     records = []
     for number, line in enumerate(file.read_text().splitlines(), start=1):
         try:
             records.append(json.loads(line))
         except json.JSONDecodeError as e:
-            raise ValueError(f"{file}, line {number}: not a JSON record ({e.msg})") from e
+            raise InputError(f"{file}, line {number}: not a JSON record ({e.msg})") from e
     return records

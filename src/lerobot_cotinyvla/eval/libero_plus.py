@@ -21,6 +21,7 @@ from pathlib import Path
 
 import yaml
 
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.eval.report import eval_info_file
 from lerobot_cotinyvla.eval.report_files import replace_atomically
 from lerobot_cotinyvla.eval.statistics import load_published_results
@@ -55,7 +56,7 @@ def load_task_metadata(path: str | Path | None = None) -> dict[str, list[Perturb
     """Every perturbed task per suite, in task order, checked entry by entry."""
     file = Path(path) if path is not None else installed_metadata()
     if file is None or not file.is_file():
-        raise FileNotFoundError(
+        raise InputNotFoundError(
             f"LIBERO-Plus task metadata: {file or 'no installed LIBERO-plus'}; pass --metadata with LIBERO-plus's "
             f"{METADATA_FILE} (libero/libero/benchmark/ in its repository)"
         )
@@ -64,21 +65,21 @@ def load_task_metadata(path: str | Path | None = None) -> dict[str, list[Perturb
     for suite in EPISODE_LENGTHS:
         entries = raw.get(suite)
         if not isinstance(entries, list) or not entries:
-            raise ValueError(f"{file}: {suite}: expected a list of tasks")
+            raise InputError(f"{file}: {suite}: expected a list of tasks")
         tasks = []
         for index, entry in enumerate(entries):
             where = f"{file}: {suite}[{index}]"
             if entry.get("id") != index + 1:
-                raise ValueError(
+                raise InputError(
                     f"{where}.id: expected {index + 1} (ids count 1.. in task order), got {entry.get('id')}"
                 )
             if entry.get("category") not in AXIS_OF_CATEGORY:
-                raise ValueError(
+                raise InputError(
                     f"{where}.category: expected one of {sorted(AXIS_OF_CATEGORY)}, got {entry.get('category')!r}"
                 )
             level = entry.get("difficulty_level")
             if level is not None and level not in LEVELS:
-                raise ValueError(f"{where}.difficulty_level: expected 1-5 or none, got {level!r}")
+                raise InputError(f"{where}.difficulty_level: expected 1-5 or none, got {level!r}")
             tasks.append(PerturbedTask(suite, index, entry["name"], AXIS_OF_CATEGORY[entry["category"]], level))
         suites[suite] = tasks
     return suites
@@ -87,7 +88,7 @@ def load_task_metadata(path: str | Path | None = None) -> dict[str, list[Perturb
 def shard_ranges(n_tasks: int, shards: int) -> list[range]:
     """``shards`` contiguous task-id ranges covering 0..n_tasks-1, sizes differing by at most one."""
     if not 1 <= shards <= n_tasks:
-        raise ValueError(f"shards: expected 1 to {n_tasks} (the suite's tasks), got {shards}")
+        raise InputError(f"shards: expected 1 to {n_tasks} (the suite's tasks), got {shards}")
     bounds = [round(i * n_tasks / shards) for i in range(shards + 1)]
     return [range(a, b) for a, b in zip(bounds, bounds[1:], strict=False)]
 
@@ -97,12 +98,12 @@ def write_shard_configs(
 ) -> list[Path]:
     """One `lerobot-eval --config_path` file per shard of ``suite``; existing files are never replaced."""
     if suite not in EPISODE_LENGTHS:
-        raise ValueError(f"suite: expected one of {list(EPISODE_LENGTHS)}, got {suite!r}")
+        raise InputError(f"suite: expected one of {list(EPISODE_LENGTHS)}, got {suite!r}")
     out = Path(out)
     paths = [out / f"{suite}_shard{index:03d}.yaml" for index in range(shards)]
     existing = [str(p) for p in paths if p.exists()]
     if existing:
-        raise FileExistsError(f"shard configs exist: {existing[:3]}; choose another --out")
+        raise OutputExistsError(f"shard configs exist: {existing[:3]}; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     for path, task_ids in zip(paths, shard_ranges(len(metadata[suite]), shards), strict=True):
         config = {
@@ -130,25 +131,25 @@ def merge_shards(shard_runs: list[str | Path], out: str | Path, metadata: dict[s
     """
     target = Path(out) / "eval_info.json"
     if target.exists():
-        raise FileExistsError(f"{target} exists; choose another --out")
+        raise OutputExistsError(f"{target} exists; choose another --out")
     tasks: dict[tuple[str, int], dict] = {}
     source: dict[tuple[str, int], str] = {}
     for shard in shard_runs:
         file = eval_info_file(shard)
         if not file.is_file():
-            raise FileNotFoundError(f"{file}: no such file; expected a shard's lerobot-eval output folder")
+            raise InputNotFoundError(f"{file}: no such file; expected a shard's lerobot-eval output folder")
         for entry in json.loads(file.read_text()).get("per_task", []):
             key = (entry.get("task_group"), entry.get("task_id"))
             if key[0] not in metadata:
-                raise ValueError(f"{file}: task_group {key[0]!r} is not a LIBERO-Plus suite ({list(metadata)})")
+                raise InputError(f"{file}: task_group {key[0]!r} is not a LIBERO-Plus suite ({list(metadata)})")
             if key in tasks:
-                raise ValueError(f"{key[0]} task {key[1]} is in two shards: {source[key]} and {file}")
+                raise InputError(f"{key[0]} task {key[1]} is in two shards: {source[key]} and {file}")
             tasks[key], source[key] = entry, str(file)
     for suite in sorted({suite for suite, _ in tasks}):
         missing = [t.task_id for t in metadata[suite] if (suite, t.task_id) not in tasks]
         extra = sorted(task_id for s, task_id in tasks if s == suite and task_id >= len(metadata[suite]))
         if missing or extra:
-            raise ValueError(
+            raise InputError(
                 f"{suite}: the shards miss task ids {_ranges(missing) or 'none'} and have unknown ids "
                 f"{_ranges(extra) or 'none'} of 0-{len(metadata[suite]) - 1}"
             )

@@ -34,6 +34,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.configs import LiberoEnv as LiberoEnvConfig
 from lerobot.envs.utils import freeze_after_episode_end
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome, EpisodeRecorder
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection
 
@@ -64,9 +65,9 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
         super().__post_init__()
         ThinkVideoSelection(self.think_videos)
         if self.is_libero_plus:
-            raise ValueError(f"is_libero_plus: {ENV_TYPE} runs stock LIBERO; use --env.type=libero_plus")
+            raise InputError(f"is_libero_plus: {ENV_TYPE} runs stock LIBERO; use --env.type=libero_plus")
         if self.records_dir is not None and self.max_parallel_tasks != 1:
-            raise ValueError(
+            raise InputError(
                 f"max_parallel_tasks: records join one policy's chunks to one task's episodes at a time; "
                 f"expected 1 with records_dir, got {self.max_parallel_tasks}"
             )
@@ -75,7 +76,7 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
         from lerobot.envs.libero import _get_suite, _select_task_ids
 
         if self.records_dir is not None and use_async_envs and n_envs > 1:
-            raise ValueError(
+            raise InputError(
                 "records_dir: records join the policy's chunks in lerobot-eval's process; with "
                 f"--eval.batch_size={n_envs} pass --eval.use_async_envs=false"
             )

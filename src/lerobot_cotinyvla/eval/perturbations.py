@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_cotinyvla.data.paraphrase import leading_verb
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.report_axes import AXES, STOCK
 
 LEVELS = range(1, 6)
@@ -83,7 +84,7 @@ def parse_task_group(name: str) -> tuple[str, Cell] | None:
         return None
     cell = Cell(match["axis"], int(match["level"]))
     if cell != CONTROL and (cell.axis not in AXES or cell.level not in LEVELS):
-        raise ValueError(f"task group {name!r}: expected an axis of {AXES} at level 1-5, or {STOCK}-0")
+        raise InputError(f"task group {name!r}: expected an axis of {AXES} at level 1-5, or {STOCK}-0")
     return match["suite"], cell
 
 
@@ -92,13 +93,13 @@ def parse_cells(axis: str, level: str) -> list[Cell]:
     axes = list(AXES) if axis.strip() == "all" else [a.strip() for a in axis.split(",") if a.strip()]
     unknown = [a for a in axes if a not in AXES]
     if unknown or not axes:
-        raise ValueError(f"axis: expected 'all' or a comma list of {', '.join(AXES)}; got {axis!r}")
+        raise InputError(f"axis: expected 'all' or a comma list of {', '.join(AXES)}; got {axis!r}")
     try:
         levels = [0, *LEVELS] if level.strip() == "all" else sorted({int(v) for v in level.split(",") if v.strip()})
     except ValueError:
         levels = [-1]
     if not levels or any(v not in (0, *LEVELS) for v in levels):
-        raise ValueError(f"level: expected 'all' or a comma list of levels 0-5 (0: the stock task); got {level!r}")
+        raise InputError(f"level: expected 'all' or a comma list of levels 0-5 (0: the stock task); got {level!r}")
     cells = [CONTROL] if 0 in levels else []
     return cells + [Cell(a, v) for a in axes for v in levels if v > 0]
 

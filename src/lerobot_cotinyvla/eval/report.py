@@ -31,6 +31,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, read_records
 from lerobot_cotinyvla.eval.perturbations import parse_task_group
 from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency, reasoning_consistency
@@ -56,7 +58,6 @@ STANDARD_TRIALS_PER_TASK = 50
 STANDARD_TASKS_PER_SUITE = 10
 BASELINE_EPISODES_PER_SUITE = STANDARD_TRIALS_PER_TASK * STANDARD_TASKS_PER_SUITE
 ALL = "all"  # the suite or task_id of a row that pools a suite's tasks, or a run's suites
-LIBERO_SUITES = tuple(load_published_results()["suites"])
 RECORDS_FOLDER = "records"  # beside eval_info.json: where `--env.records_dir` is expected
 RECORD_FIELDS = ("suite", "task_id", "episode", "init_state", "success", "plan", "plan_steps", "chunks")
 
@@ -89,20 +90,20 @@ def load_run(path: str | Path) -> EvalRun:
     """
     file = eval_info_file(path)
     if not file.is_file():
-        raise ValueError(f"{file}: no such file; expected a lerobot-eval output folder or its eval_info.json")
+        raise InputError(f"{file}: no such file; expected a lerobot-eval output folder or its eval_info.json")
     try:
         info = json.loads(file.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{file}: not JSON ({error}); expected lerobot-eval's eval_info.json") from None
+        raise InputError(f"{file}: not JSON ({error}); expected lerobot-eval's eval_info.json") from None
     tasks = info.get("per_task") if isinstance(info, dict) else None
     if not isinstance(tasks, list) or not tasks:
-        raise ValueError(f"{file}: per_task: expected a non-empty list of tasks, got {tasks!r:.80}")
+        raise InputError(f"{file}: per_task: expected a non-empty list of tasks, got {tasks!r:.80}")
     episodes: list[Episode] = []
     seen: set[tuple[str, int]] = set()
     for position, task in enumerate(tasks):
         suite, task_id, successes = _task_fields(task, f"{file}: per_task[{position}]")
         if (suite, task_id) in seen:
-            raise ValueError(f"{file}: per_task[{position}]: task {suite} {task_id} is listed twice")
+            raise InputError(f"{file}: per_task[{position}]: task {suite} {task_id} is listed twice")
         seen.add((suite, task_id))
         tags = _perturbation(task, suite, f"{file}: per_task[{position}]")
         episodes += [Episode(suite, task_id, index, success, *tags) for index, success in enumerate(successes)]
@@ -122,25 +123,25 @@ def _joined_records(folder: Path, episodes: list[Episode]) -> tuple[dict, ...]:
     for number, record in enumerate(read_records(file), start=1):
         missing = [f for f in RECORD_FIELDS if f not in record] if isinstance(record, dict) else list(RECORD_FIELDS)
         if missing:
-            raise ValueError(f"{file}, line {number}: expected an episode record with {', '.join(missing)}")
+            raise InputError(f"{file}, line {number}: expected an episode record with {', '.join(missing)}")
         key = (record["suite"], record["task_id"], record["episode"])
         if key in by_episode:
-            raise ValueError(f"{file}, line {number}: {key[0]} task {key[1]} episode {key[2]} is recorded twice")
+            raise InputError(f"{file}, line {number}: {key[0]} task {key[1]} episode {key[2]} is recorded twice")
         by_episode[key] = record
     tasks = {(e.suite, e.task_id) for e in episodes}
     stray = sorted({key[:2] for key in by_episode} - tasks)
     if stray:
-        raise ValueError(f"{file}: records of tasks the eval_info.json does not list: {stray[:5]}")
+        raise InputError(f"{file}: records of tasks the eval_info.json does not list: {stray[:5]}")
     joined = []
     for e in episodes:
         record = by_episode.get((e.suite, e.task_id, e.index))
         if record is None:
-            raise ValueError(
+            raise InputError(
                 f"{file}: no record of {e.suite} task {e.task_id} episode {e.index} "
                 "(the records are another run's, or were cut short)"
             )
         if record["success"] != e.success:
-            raise ValueError(
+            raise InputError(
                 f"{file}: {e.suite} task {e.task_id} episode {e.index}: the record's success is {record['success']}, "
                 f"eval_info.json's is {e.success}; the records belong to another run"
             )
@@ -154,18 +155,18 @@ def eval_info_file(path: str | Path) -> Path:
 
 def _task_fields(task: object, where: str) -> tuple[str, int, list[bool]]:
     if not isinstance(task, dict):
-        raise ValueError(f"{where}: expected an object with task_group, task_id and metrics, got {task!r:.80}")
+        raise InputError(f"{where}: expected an object with task_group, task_id and metrics, got {task!r:.80}")
     suite, task_id, metrics = task.get("task_group"), task.get("task_id"), task.get("metrics")
     if not isinstance(suite, str) or not suite:
-        raise ValueError(f"{where}.task_group: expected a suite name, got {suite!r}")
+        raise InputError(f"{where}.task_group: expected a suite name, got {suite!r}")
     if not isinstance(task_id, int) or isinstance(task_id, bool) or task_id < 0:
-        raise ValueError(f"{where}.task_id: expected a non-negative integer, got {task_id!r}")
+        raise InputError(f"{where}.task_id: expected a non-negative integer, got {task_id!r}")
     successes = metrics.get("successes") if isinstance(metrics, dict) else None
     if not isinstance(successes, list) or not successes:
-        raise ValueError(f"{where}.metrics.successes: expected a non-empty list of true/false, got {successes!r:.80}")
+        raise InputError(f"{where}.metrics.successes: expected a non-empty list of true/false, got {successes!r:.80}")
     if not all(isinstance(s, bool) for s in successes):  # 0/1 or "True" would count, but wrongly typed files lie
         wrong = next(s for s in successes if not isinstance(s, bool))
-        raise ValueError(f"{where}.metrics.successes: expected true/false per episode, got {wrong!r}")
+        raise InputError(f"{where}.metrics.successes: expected true/false per episode, got {wrong!r}")
     return suite, task_id, successes
 
 
@@ -176,11 +177,11 @@ def _perturbation(task: dict, group: str, where: str) -> tuple[str | None, int |
         try:
             cell = parse_task_group(group)
         except ValueError as error:
-            raise ValueError(f"{where}.task_group: {error}") from None
+            raise InputError(f"{where}.task_group: {error}") from None
         return (None, None, None) if cell is None else (cell[1].axis, cell[1].level, OFFLINE_SUITE)
     axis, level = (perturbation.get("axis"), perturbation.get("level")) if isinstance(perturbation, dict) else (0, 0)
     if axis not in AXES or not (level is None or level in range(1, 6)):
-        raise ValueError(
+        raise InputError(
             f"{where}.perturbation: expected an axis of {AXES} and a level 1-5 or null, got {perturbation!r:.80}"
         )
     return axis, level, LIBERO_PLUS
@@ -193,7 +194,7 @@ def _check_aggregates(file: Path, info: dict, episodes: list[Episode]) -> None:
     for field, aggregate, listed in [*checks, ("overall", info.get("overall"), len(episodes))]:
         count = aggregate.get("n_episodes") if isinstance(aggregate, dict) else None
         if count is not None and count != listed:
-            raise ValueError(f"{file}: {field}.n_episodes is {count}, but per_task lists {listed} episodes")
+            raise InputError(f"{file}: {field}.n_episodes is {count}, but per_task lists {listed} episodes")
 
 
 def _suites(episodes: Iterable[Episode]) -> list[str]:
@@ -255,7 +256,7 @@ def libero_baselines(names: list[str] | None = None) -> list[Baseline]:
     unknown = [n for n in names if n not in plain and n not in {b.name for b in table}]
     if unknown:
         known = ", ".join(dict.fromkeys([*plain, *(b.name for b in table)]))
-        raise ValueError(f"--baselines: unknown {', '.join(map(repr, unknown))}; the LIBERO table has: {known}")
+        raise InputError(f"--baselines: unknown {', '.join(map(repr, unknown))}; the LIBERO table has: {known}")
     return [b for b, plain_name in zip(table, plain, strict=True) if b.name in names or plain_name in names]
 
 
@@ -307,7 +308,7 @@ def paired_comparison(reference: EvalRun, intervention: EvalRun) -> PairedCompar
     for run, only in ((reference, ref.keys() - other.keys()), (intervention, other.keys() - ref.keys())):
         if only:
             listed = ", ".join(f"{s} task {t} episode {i}" for s, t, i in sorted(only)[:5])
-            raise ValueError(
+            raise InputError(
                 f"--paired: {len(only)} episodes are only in {run.name} (first: {listed}); "
                 "a paired test needs both runs on the same episodes"
             )
@@ -319,7 +320,7 @@ def paired_comparison(reference: EvalRun, intervention: EvalRun) -> PairedCompar
         differing = sorted(k for k in init_states[0] if init_states[0][k] != init_states[1][k])
         if differing:
             s, t, i = differing[0]
-            raise ValueError(
+            raise InputError(
                 f"--paired: {len(differing)} episodes start from different init states in the two runs "
                 f"(first: {s} task {t} episode {i}: {init_states[0][differing[0]]} vs {init_states[1][differing[0]]})"
             )
@@ -355,13 +356,13 @@ def build_report(
     runs = [load_run(path) for path in run_paths]
     by_file = {run.path.resolve(): run for run in runs}
     if len(by_file) < len(runs):
-        raise ValueError("RUN: the same eval_info.json is given twice")
+        raise InputError("RUN: the same eval_info.json is given twice")
     comparison = None
     if paired:
         pair = [by_file.get(eval_info_file(path).resolve()) for path in paired]
         if None in pair:
             missing = paired[pair.index(None)]
-            raise ValueError(f"--paired: {missing} is not one of the RUNs ({', '.join(r.name for r in runs)})")
+            raise InputError(f"--paired: {missing} is not one of the RUNs ({', '.join(r.name for r in runs)})")
         comparison = paired_comparison(*pair)
     chosen = libero_baselines(baselines)
     rows = [row for run in runs for row in success_rows(run)]
@@ -372,7 +373,7 @@ def build_report(
     speed = []
     if forward_profile or input_configs:
         if not (forward_profile and input_configs):
-            raise ValueError("--forward-profile and --input-config go together: the profile and each run's input")
+            raise InputError("--forward-profile and --input-config go together: the profile and each run's input")
         overall = {r.run: r for r in rows if r.suite == ALL}
         speed = speed_points(overall, read_forward_profile(forward_profile), input_configs)
     return Report(

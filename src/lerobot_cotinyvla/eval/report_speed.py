@@ -11,6 +11,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
+
 
 @dataclass(frozen=True)
 class SpeedPoint:
@@ -29,12 +31,12 @@ def read_forward_profile(path: str | Path) -> dict[str, dict]:
     """The profile rows of a `cotinyvla bench` JSON, by input configuration."""
     file = Path(path)
     if not file.is_file():
-        raise FileNotFoundError(
+        raise InputNotFoundError(
             f"--forward-profile: {file}: no such file (write it with cotinyvla bench --what profile)"
         )
     rows = json.loads(file.read_text()).get("forward_profile")
     if not isinstance(rows, list) or not rows:
-        raise ValueError(f"--forward-profile: {file} has no forward_profile rows (cotinyvla bench --what profile)")
+        raise InputError(f"--forward-profile: {file} has no forward_profile rows (cotinyvla bench --what profile)")
     return {row["input"]: row for row in rows}
 
 
@@ -43,9 +45,9 @@ def speed_points(overall_rows: dict, profile: dict[str, dict], input_configs: di
     points = []
     for run, config in input_configs.items():
         if run not in overall_rows:
-            raise ValueError(f"--input-config: {run} is not one of the RUNs ({', '.join(overall_rows)})")
+            raise InputError(f"--input-config: {run} is not one of the RUNs ({', '.join(overall_rows)})")
         if config not in profile:
-            raise ValueError(f"--input-config: {run}={config}: the profile has {', '.join(profile)}")
+            raise InputError(f"--input-config: {run}={config}: the profile has {', '.join(profile)}")
         row = overall_rows[run]
         points.append(
             SpeedPoint(

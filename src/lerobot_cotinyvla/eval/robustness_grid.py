@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_cotinyvla.errors import InputError, OutputExistsError
 from lerobot_cotinyvla.eval.perturbations import AXES, CONTROL, Cell
 from lerobot_cotinyvla.eval.report_files import replace_atomically
 
@@ -98,18 +99,18 @@ def write_robustness_grid(
     are comma lists (rows; columns after the stock frame), as `cotinyvla robustness-grid` takes them."""
     out = Path(out)
     if out.suffix != ".png":
-        raise ValueError(f"--out: expected a .png file name, got {out}")
+        raise InputError(f"--out: expected a .png file name, got {out}")
     if out.exists():
-        raise FileExistsError(f"{out} exists; choose another --out")
+        raise OutputExistsError(f"{out} exists; choose another --out")
     axes = AXES if axes == "all" else tuple(a.strip() for a in axes.split(",") if a.strip())
     if not axes or any(a not in AXES for a in axes):
-        raise ValueError(f"--axes: expected 'all' or a comma list of {', '.join(AXES)}; got {','.join(axes)!r}")
+        raise InputError(f"--axes: expected 'all' or a comma list of {', '.join(AXES)}; got {','.join(axes)!r}")
     try:
         levels = tuple(int(v) for v in levels.split(",") if v.strip())
     except ValueError:
         levels = ()
     if not levels or any(level not in range(1, 6) for level in levels):
-        raise ValueError(f"--levels: expected a comma list of levels 1-5; got {levels or 'none'}")
+        raise InputError(f"--levels: expected a comma list of levels 1-5; got {levels or 'none'}")
     frames = cell_frames(suite, task_id, axes, levels, size)
     out.parent.mkdir(parents=True, exist_ok=True)
     replace_atomically(out, grid_png(frames, axes, levels))

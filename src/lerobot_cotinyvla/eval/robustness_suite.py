@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 from lerobot.envs.configs import EnvConfig
 
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv, protocol_env_class
 from lerobot_cotinyvla.eval.perturbations import (
@@ -66,7 +67,7 @@ class CoTinyVLARobustLiberoEnv(CoTinyVLALiberoEnv):
         super().__post_init__()
         parse_cells(self.axis, self.level)
         if not self.hard_reset:
-            raise ValueError(
+            raise InputError(
                 "hard_reset: the robustness suite changes the scene's model in place and relies on LIBERO's hard "
                 "reset to rebuild it for the next episode; expected true"
             )
@@ -183,5 +184,5 @@ def asset_textures() -> list[Path]:
 
     textures = sorted((Path(get_libero_path("assets")) / "textures").glob("*.png"))
     if not textures:
-        raise FileNotFoundError(f"{get_libero_path('assets')}/textures: no texture files for the background axis")
+        raise InputNotFoundError(f"{get_libero_path('assets')}/textures: no texture files for the background axis")
     return textures

@@ -19,6 +19,8 @@ import numbers
 from importlib import resources
 from statistics import NormalDist
 
+from lerobot_cotinyvla.errors import InputError
+
 
 def _z(confidence: float) -> float:
     """Two-sided standard-normal quantile, 1.95996 at 95%.
@@ -27,16 +29,16 @@ def _z(confidence: float) -> float:
     confidence levels correct.
     """
     if not 0 < confidence < 1:
-        raise ValueError(f"confidence: expected a level strictly between 0 and 1, got {confidence!r}")
+        raise InputError(f"confidence: expected a level strictly between 0 and 1, got {confidence!r}")
     return NormalDist().inv_cdf(0.5 + confidence / 2)
 
 
 def _proportion(successes: float, trials: int, successes_name: str, trials_name: str) -> float:
     # Written as `not (...)` so that NaN, which fails every comparison, is rejected too.
     if not trials > 0:
-        raise ValueError(f"{trials_name}: expected a positive number of trials, got {trials!r}")
+        raise InputError(f"{trials_name}: expected a positive number of trials, got {trials!r}")
     if not 0 <= successes <= trials:
-        raise ValueError(
+        raise InputError(
             f"{successes_name}: expected a success count between 0 and {trials_name}={trials!r}, got {successes!r}"
         )
     return successes / trials
@@ -89,7 +91,7 @@ def mcnemar_exact(b: int, c: int) -> float:
     """
     for name, count in (("b", b), ("c", c)):
         if not isinstance(count, numbers.Integral) or count < 0:
-            raise ValueError(f"{name}: expected a non-negative integer count of discordant episodes, got {count!r}")
+            raise InputError(f"{name}: expected a non-negative integer count of discordant episodes, got {count!r}")
     n = b + c
     tail = sum(math.comb(n, k) for k in range(min(b, c) + 1))
     return min(1.0, 2 * tail / 2**n)

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from lerobot_cotinyvla.errors import InputError
+
 FONT_SIZE = 11
 LINE_HEIGHT = 14
 MIN_VIEW_SIZE = 256  # pixels; smaller views are enlarged
@@ -31,7 +33,7 @@ class ThinkVideoSelection:
         kind, _, count = self.spec.partition(":")
         valid = self.spec in ("none", "all", "failures") or (kind == "first" and count.isdigit() and int(count) > 0)
         if not valid:
-            raise ValueError(
+            raise InputError(
                 f'think_videos: expected "none", "all", "failures" or "first:N" (N >= 1), got {self.spec!r}'
             )
 

@@ -14,6 +14,7 @@ import torch
 from transformers import AutoConfig, AutoProcessor, ProcessorMixin
 from transformers.models.qwen3_5 import Qwen3_5Config, Qwen3_5ForConditionalGeneration
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.kernels.short_query_attention import use_short_query_attention
 from lerobot_cotinyvla.reasoning import REASONING_SPECIAL_TOKENS
 
@@ -72,7 +73,7 @@ def check_is_qwen3_5(name_or_path: str) -> Qwen3_5Config:
     """The backbone's config, or a clear error when the folder or id is not a Qwen3.5 model."""
     path = Path(name_or_path)
     if path.exists() and not (path / "config.json").is_file():
-        raise ValueError(
+        raise InputError(
             f"backbone: '{name_or_path}' is a folder without config.json; expected a Qwen3.5 checkpoint "
             "folder (config.json with model_type 'qwen3_5', weights, tokenizer and processor files), "
             "e.g. one written by `cotinyvla tiny-backbone DIR`."
@@ -80,9 +81,9 @@ def check_is_qwen3_5(name_or_path: str) -> Qwen3_5Config:
     try:
         config = AutoConfig.from_pretrained(name_or_path)
     except (OSError, ValueError) as e:
-        raise ValueError(f"backbone: could not read a transformers config from '{name_or_path}': {e}") from e
+        raise InputError(f"backbone: could not read a transformers config from '{name_or_path}': {e}") from e
     if config.model_type != QWEN3_5_MODEL_TYPE:
-        raise ValueError(
+        raise InputError(
             f"backbone: '{name_or_path}' is a '{config.model_type}' model; CoTinyVLA needs a Qwen3.5 "
             f"vision-language model (model_type '{QWEN3_5_MODEL_TYPE}', Qwen3_5ForConditionalGeneration)."
         )
@@ -92,7 +93,7 @@ def check_is_qwen3_5(name_or_path: str) -> Qwen3_5Config:
 def load_processor(name_or_path: str | Path) -> ProcessorMixin:
     processor = AutoProcessor.from_pretrained(str(name_or_path))
     if not hasattr(processor, "image_processor") or not hasattr(processor, "tokenizer"):
-        raise ValueError(f"backbone: '{name_or_path}' has no image processor and tokenizer (processor files)")
+        raise InputError(f"backbone: '{name_or_path}' has no image processor and tokenizer (processor files)")
     return processor
 
 
@@ -134,7 +135,7 @@ def build_backbone(
     elif architecture is None:
         config = check_is_qwen3_5(name_or_path)
     else:
-        raise ValueError(f"backbone_architecture: expected None or '{FULL_SIZE_ARCHITECTURE}', got {architecture!r}")
+        raise InputError(f"backbone_architecture: expected None or '{FULL_SIZE_ARCHITECTURE}', got {architecture!r}")
 
     if load_weights:
         model = Qwen3_5ForConditionalGeneration.from_pretrained(name_or_path, dtype=dtype)
@@ -162,7 +163,7 @@ def set_attention_implementation(model: Qwen3_5ForConditionalGeneration, name: s
     try:
         model.set_attn_implementation(name)
     except (ImportError, ValueError) as e:
-        raise ValueError(
+        raise InputError(
             f"attn_implementation={name!r} is not available here ({e}); "
             "--policy.attn_implementation=short_query or sdpa runs anywhere"
         ) from e

@@ -8,6 +8,7 @@ from fractions import Fraction
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.inference.interventions import Intervention
 from lerobot_cotinyvla.policy.scheduler import DECAYS, WarmupRatioSchedulerConfig
 
@@ -167,46 +168,46 @@ class CoTinyVLAConfig(PreTrainedConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.views not in VIEW_CHOICES:
-            raise ValueError(f"views: expected one of {VIEW_CHOICES}, got {self.views!r}")
+            raise InputError(f"views: expected one of {VIEW_CHOICES}, got {self.views!r}")
         if self.scheduler_decay not in DECAYS:
-            raise ValueError(f"scheduler_decay: expected one of {DECAYS}, got {self.scheduler_decay!r}")
+            raise InputError(f"scheduler_decay: expected one of {DECAYS}, got {self.scheduler_decay!r}")
         if self.dtype not in DTYPE_CHOICES:
-            raise ValueError(f"dtype: expected one of {DTYPE_CHOICES}, got {self.dtype!r}")
+            raise InputError(f"dtype: expected one of {DTYPE_CHOICES}, got {self.dtype!r}")
         if self.attn_implementation not in ATTENTION_IMPLEMENTATIONS:
-            raise ValueError(
+            raise InputError(
                 f"attn_implementation: expected one of {ATTENTION_IMPLEMENTATIONS}, got {self.attn_implementation!r}"
             )
         if self.action_head_output not in ACTION_HEAD_OUTPUTS:
-            raise ValueError(
+            raise InputError(
                 f"action_head_output: expected one of {ACTION_HEAD_OUTPUTS}, got {self.action_head_output!r}"
             )
         if self.frames_per_view < 1:
-            raise ValueError(f"frames_per_view: expected at least 1, got {self.frames_per_view}")
+            raise InputError(f"frames_per_view: expected at least 1, got {self.frames_per_view}")
         if self.n_action_steps > self.chunk_size:
-            raise ValueError(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
+            raise InputError(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
         if self.n_obs_steps != 1:
-            raise ValueError(
+            raise InputError(
                 "n_obs_steps: CoTinyVLA keeps its own frame history (frames_per_view); leave n_obs_steps=1"
             )
         if not 0.0 <= self.paraphrase_prob <= 1.0:
-            raise ValueError(f"paraphrase_prob: expected a probability in [0, 1], got {self.paraphrase_prob}")
+            raise InputError(f"paraphrase_prob: expected a probability in [0, 1], got {self.paraphrase_prob}")
         if self.image_size % 32:
-            raise ValueError(
+            raise InputError(
                 f"image_size: Qwen3.5 encodes 32x32-pixel blocks (16-px patches merged 2x2); got {self.image_size}"
             )
         if self.max_think_slot_tokens < 1:
-            raise ValueError(f"max_think_slot_tokens: expected at least 1, got {self.max_think_slot_tokens}")
+            raise InputError(f"max_think_slot_tokens: expected at least 1, got {self.max_think_slot_tokens}")
         if self.compile_generation:
             import torch._dynamo
 
             backends = torch._dynamo.list_backends(exclude_tags=())
             if self.compile_backend not in backends:
-                raise ValueError(
+                raise InputError(
                     f"compile_backend: expected one of torch.compile's backends {backends}, got "
                     f"{self.compile_backend!r}"
                 )
             if self.static_cache_tokens < 1:
-                raise ValueError(f"static_cache_tokens: expected at least 1, got {self.static_cache_tokens}")
+                raise InputError(f"static_cache_tokens: expected at least 1, got {self.static_cache_tokens}")
         Intervention(self.test_time_intervention, self.intervention_text)  # validates the names
         self.frame_stride_in_dataset_rows  # noqa: B018  (validates frame_stride against dataset_fps)
 
@@ -220,7 +221,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
         """Dataset rows between two history frames (frame_stride is in control steps)."""
         stride = self.frame_stride / self.control_steps_per_row
         if stride.denominator != 1 or stride < 1:
-            raise ValueError(
+            raise InputError(
                 f"frame_stride: {self.frame_stride} control step(s) is {float(stride)} rows of a dataset recorded at "
                 f"dataset_fps={self.dataset_fps} from a {self.env_fps} Hz controller; choose a frame_stride that "
                 f"spans whole rows (e.g. --policy.frame_stride={int(self.control_steps_per_row)})"
@@ -270,7 +271,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
         image_keys = set(self.image_features)
         missing = [key for key in self.camera_keys if key not in image_keys]
         if missing:
-            raise ValueError(
+            raise InputError(
                 f"CoTinyVLA expects camera(s) {missing} (views={self.views!r}) but the input features have "
                 f"{sorted(image_keys) or 'no cameras'}. Rename them with --rename_map, e.g. "
                 f'--rename_map=\'{{"observation.images.agentview": "{self.third_person_camera}"}}\', or set '
@@ -282,12 +283,12 @@ class CoTinyVLAConfig(PreTrainedConfig):
         """Take state_dim and action_dim from the features where unset; a size that is set must match."""
         state, action = self.robot_state_feature, self.action_feature
         if state is None or state.type is not FeatureType.STATE or len(state.shape) != 1:
-            raise ValueError(
+            raise InputError(
                 f"CoTinyVLA needs a 1-d 'observation.state' (LIBERO: eef position 3, axis-angle 3, fingers 2), "
                 f"got {state}"
             )
         if action is None or len(action.shape) != 1:
-            raise ValueError(
+            raise InputError(
                 f"action: expected a 1-d action feature (LIBERO: 6 end-effector deltas + gripper), got {action}"
             )
         for field_name, feature, name in (("state_dim", state, "observation.state"), ("action_dim", action, "action")):
@@ -295,7 +296,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
             if size is None:
                 setattr(self, field_name, feature.shape[0])
             elif tuple(feature.shape) != (size,):
-                raise ValueError(
+                raise InputError(
                     f"{name}: expected shape ({size},) (--policy.{field_name}={size}), got {tuple(feature.shape)}; "
                     f"leave {field_name} unset to take the dataset's"
                 )

@@ -22,9 +22,10 @@ from lerobot.configs.train import TRAIN_CONFIG_NAME
 from safetensors import safe_open
 
 from lerobot_cotinyvla.data.cot_columns import PARAPHRASE_STYLE, PLAN_STYLE, THINK_STYLE
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 
 CARD_NAME = "README.md"
-LIBERO_EVAL_CONFIGS = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 TAGS = ["robotics", "lerobot", "cotinyvla", "vision-language-action", "chain-of-thought", "libero"]
 
 
@@ -117,7 +118,7 @@ def model_card(
         *(
             f"    lerobot-eval --config_path=configs/env/{suite}.yaml --policy.path={repo_id} "
             f"--output_dir=outputs/eval/{suite} --env.records_dir=outputs/eval/{suite}/records"
-            for suite in LIBERO_EVAL_CONFIGS
+            for suite in LIBERO_SUITES
         ),
         "    cotinyvla report outputs/eval/* --out outputs/report",
         "",
@@ -144,7 +145,7 @@ def model_card(
 def check_checkpoint(checkpoint: Path) -> dict:
     """The checkpoint's config, or an error naming what is missing."""
     if (checkpoint / "adapter_config.json").is_file():
-        raise ValueError(
+        raise InputError(
             f"{checkpoint} is a PEFT adapter: lerobot-train pushes it with --policy.push_to_hub (LeRobot's "
             "adapter upload); push its base checkpoint with `cotinyvla push` first"
         )
@@ -154,10 +155,10 @@ def check_checkpoint(checkpoint: Path) -> dict:
         if not (checkpoint / name).is_file()
     ]
     if missing:
-        raise FileNotFoundError(f"{checkpoint}: not a CoTinyVLA checkpoint folder, missing {missing}")
+        raise InputNotFoundError(f"{checkpoint}: not a CoTinyVLA checkpoint folder, missing {missing}")
     config = json.loads((checkpoint / CONFIG_NAME).read_text())
     if config.get("type") != "cotinyvla":
-        raise ValueError(f"{checkpoint}/{CONFIG_NAME}: type is {config.get('type')!r}, expected 'cotinyvla'")
+        raise InputError(f"{checkpoint}/{CONFIG_NAME}: type is {config.get('type')!r}, expected 'cotinyvla'")
     return config
 
 
@@ -181,7 +182,7 @@ def push_checkpoint(
     if report_dir is not None:
         report_file = Path(report_dir) / "report.md"
         if not report_file.is_file():
-            raise FileNotFoundError(f"--report: {report_file} does not exist (a `cotinyvla report --out` folder)")
+            raise InputNotFoundError(f"--report: {report_file} does not exist (a `cotinyvla report --out` folder)")
         report = report_file.read_text()
     train_file = checkpoint / TRAIN_CONFIG_NAME
     train_config = json.loads(train_file.read_text()) if train_file.is_file() else {}

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from transformers.trainer_pt_utils import get_parameter_names
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 from lerobot_cotinyvla.policy.backbone import save_backbone_files
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.hub import push_checkpoint
@@ -216,11 +217,11 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
             )
         if not (backbone_dir / "config.json").is_file():
             if (backbone_dir.parent / "adapter_config.json").is_file():
-                raise FileNotFoundError(
+                raise InputNotFoundError(
                     f"{pretrained_name_or_path} is a PEFT adapter of a CoTinyVLA checkpoint, not the checkpoint: "
                     "load it with lerobot.policies.factory.make_policy (lerobot-eval --policy.path does)"
                 )
-            raise FileNotFoundError(
+            raise InputNotFoundError(
                 f"{pretrained_name_or_path} has no {BACKBONE_FOLDER}/config.json: not a CoTinyVLA checkpoint"
             )
         if config is None:
@@ -255,7 +256,7 @@ def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:
             config.frame_stride,
         )
     if (config.use_plan or config.use_think) and not dataset_meta.has_language_columns:
-        raise ValueError(
+        raise InputError(
             f"dataset {dataset_meta.repo_id} has no CoT columns (language_persistent) but use_plan="
             f"{config.use_plan} / use_think={config.use_think}: annotate it with `cotinyvla annotate` or pass "
             "--policy.use_plan=false --policy.use_think=false"
@@ -265,7 +266,7 @@ def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:
 def check_paraphrases_exist(config: CoTinyVLAConfig, dataset_meta, label_index: CoTLabelIndex | None) -> None:
     """A swap probability with nothing to swap in would silently train without augmentation."""
     if config.paraphrase_prob > 0 and (label_index is None or not label_index.has_paraphrases()):
-        raise ValueError(
+        raise InputError(
             f"paraphrase_prob={config.paraphrase_prob} but dataset {dataset_meta.repo_id} has no paraphrase "
             "('task_aug') rows to swap in: write them with `cotinyvla annotate` (20 per instruction) or pass "
             "--policy.paraphrase_prob=0"

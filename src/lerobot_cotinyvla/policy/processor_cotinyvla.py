@@ -24,6 +24,7 @@ from lerobot.processor import (
 from lerobot.utils.constants import OBS_STATE
 from transformers.models.qwen2_vl import Qwen2VLImageProcessor
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.backbone import load_processor
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
@@ -35,6 +36,9 @@ IMAGE_GRID_THW = "observation.cotinyvla.image_grid_thw"  # (B, frames * views, 3
 def is_training_transition(transition: dict) -> bool:
     """Training batches carry the demonstrated actions; observations from an env do not."""
     return transition.get(TransitionKey.ACTION) is not None
+
+
+UNIT_RANGE_SLACK = 1e-3  # resampling and video decoding may overshoot [0, 1] by rounding
 
 
 @ProcessorStepRegistry.register(name="cotinyvla_frame_history")
@@ -58,7 +62,7 @@ class FrameHistoryStep(ProcessorStep):
         missing = [key for key in self.camera_keys if key not in observation]
         if missing:
             present = sorted(k for k in observation if k.startswith("observation.images"))
-            raise ValueError(
+            raise InputError(
                 f"missing camera(s) {missing}; the batch has {present or 'no cameras'}. Map your keys with "
                 f'--rename_map, e.g. --rename_map=\'{{"{present[0] if present else "observation.images.cam"}": '
                 f'"{missing[0]}"}}\''
@@ -68,20 +72,20 @@ class FrameHistoryStep(ProcessorStep):
             if frames.dim() == 4:
                 frames = frames.unsqueeze(1)
             if frames.dim() != 5 or frames.shape[2] != 3:
-                raise ValueError(f"{key}: expected (B, C=3, H, W) or (B, T, 3, H, W) images, got {tuple(frames.shape)}")
+                raise InputError(f"{key}: expected (B, C=3, H, W) or (B, T, 3, H, W) images, got {tuple(frames.shape)}")
             if is_training_transition(transition) and frames.shape[1] != self.frames_per_view:
-                raise ValueError(
+                raise InputError(
                     f"{key}: expected a history of {self.frames_per_view} frames from the dataset's delta "
                     f"indices, got {frames.shape[1]}"
                 )
             observation[key] = frames
         state = observation.get(OBS_STATE)
         if state is None:
-            raise ValueError(f"missing {OBS_STATE} ({self.state_dim} values: eef position, axis-angle, fingers)")
+            raise InputError(f"missing {OBS_STATE} ({self.state_dim} values: eef position, axis-angle, fingers)")
         if state.shape[-1] != self.state_dim:
-            raise ValueError(f"{OBS_STATE}: expected {self.state_dim} values per step, got {state.shape[-1]}")
+            raise InputError(f"{OBS_STATE}: expected {self.state_dim} values per step, got {state.shape[-1]}")
         if not torch.isfinite(state).all():
-            raise ValueError(f"{OBS_STATE}: contains NaN or infinite values; check the robot state source")
+            raise InputError(f"{OBS_STATE}: contains NaN or infinite values; check the robot state source")
         transition[TransitionKey.OBSERVATION] = observation
         return transition
 
@@ -90,6 +94,22 @@ class FrameHistoryStep(ProcessorStep):
 
     def transform_features(self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]):
         return features
+
+
+def checked_unit_range(key: str, frames: torch.Tensor) -> torch.Tensor:
+    """Frames as LeRobot's processors hand them over: floating point in [0, 1]. A uint8 frame or a
+    0-255 float (a Python caller's, a robot client's) would otherwise be clamped to an all-white image."""
+    if not frames.is_floating_point():
+        raise InputError(
+            f"{key}: expected float frames in [0, 1] (LeRobot's image convention), got dtype {frames.dtype}"
+        )
+    low, high = frames.min().item(), frames.max().item()
+    if low < -UNIT_RANGE_SLACK or high > 1 + UNIT_RANGE_SLACK:
+        raise InputError(
+            f"{key}: expected float frames in [0, 1] (LeRobot's convention), got values in [{low:.3g}, {high:.3g}]"
+            " (divide 0-255 frames by 255)"
+        )
+    return frames
 
 
 @ProcessorStepRegistry.register(name="cotinyvla_resize_frames")
@@ -104,7 +124,7 @@ class ResizeFramesStep(ProcessorStep):
         transition = transition.copy()
         observation = dict(transition[TransitionKey.OBSERVATION])
         for key in self.camera_keys:
-            frames = observation[key].float()
+            frames = checked_unit_range(key, observation[key]).float()
             if frames.shape[-2:] != (self.image_size, self.image_size):
                 batch, steps = frames.shape[:2]
                 frames = F.interpolate(
@@ -140,11 +160,11 @@ class InstructionStep(ProcessorStep):
         data = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
         tasks = data.get("task")
         if tasks is None:
-            raise ValueError("task: the batch has no instruction ('task'); CoTinyVLA is language-conditioned")
+            raise InputError("task: the batch has no instruction ('task'); CoTinyVLA is language-conditioned")
         tasks = [tasks] if isinstance(tasks, str) else list(tasks)
         for i, task in enumerate(tasks):
             if not isinstance(task, str) or not task.strip():
-                raise ValueError(f"task: sample {i} has an empty instruction ({task!r}); expected a sentence")
+                raise InputError(f"task: sample {i} has an empty instruction ({task!r}); expected a sentence")
         data["task"] = [task.strip() for task in tasks]
         transition[TransitionKey.COMPLEMENTARY_DATA] = data
         return transition
@@ -164,7 +184,7 @@ def qwen_vision_patches(images: torch.Tensor, processor: Qwen2VLImageProcessor) 
     n, channels, height, width = images.shape
     patch, merge, temporal = processor.patch_size, processor.merge_size, processor.temporal_patch_size
     if height % (patch * merge) or width % (patch * merge):
-        raise ValueError(f"frames of {height}x{width} pixels: expected multiples of {patch * merge}")
+        raise InputError(f"frames of {height}x{width} pixels: expected multiples of {patch * merge}")
     if processor.do_normalize:
         mean = torch.tensor(processor.image_mean, dtype=images.dtype, device=images.device).view(1, -1, 1, 1)
         std = torch.tensor(processor.image_std, dtype=images.dtype, device=images.device).view(1, -1, 1, 1)

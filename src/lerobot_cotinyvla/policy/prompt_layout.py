@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import torch
 from transformers import PreTrainedTokenizerBase
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.reasoning import ACTION_QUERY_TOKEN, PLAN_END, PLAN_START, PROPRIO_TOKEN, THINK_END, THINK_START
 
 VIEW_MARKER_NAMES = {"third": "Third", "wrist": "Wrist"}
@@ -60,7 +61,7 @@ class PromptLayout:
             if i is None or i == tokenizer.unk_token_id
         ]
         if unknown:
-            raise ValueError(f"tokenizer lacks the tokens {unknown}; build it with backbone.build_backbone")
+            raise InputError(f"tokenizer lacks the tokens {unknown}; build it with backbone.build_backbone")
         self.newline = self.text("\n")
 
     def text(self, text: str, *, target: bool = False) -> TokenSegment:
@@ -73,7 +74,7 @@ class PromptLayout:
     def episode_prefix(self, instruction: str) -> TokenSegment:
         """Episode segment up to the PLAN: what the PLAN is generated from."""
         if not instruction.strip():
-            raise ValueError("task: the instruction is empty; CoTinyVLA needs a natural-language instruction")
+            raise InputError("task: the instruction is empty; CoTinyVLA needs a natural-language instruction")
         segment = self.text(f"Instruction: {instruction.strip()}") + self.newline
         return self.text("<|im_start|>user\n") + segment if self.opens_user_turn else segment
 

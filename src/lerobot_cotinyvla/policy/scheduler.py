@@ -18,6 +18,8 @@ from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 from transformers import get_constant_schedule_with_warmup, get_cosine_schedule_with_warmup
 
+from lerobot_cotinyvla.errors import InputError
+
 DECAYS = ("constant", "cosine")
 
 
@@ -35,9 +37,9 @@ class WarmupRatioSchedulerConfig(LRSchedulerConfig):
 
     def build(self, optimizer: Optimizer, num_training_steps: int) -> LambdaLR:
         if not 0.0 <= self.warmup_ratio < 1.0:
-            raise ValueError(f"scheduler.warmup_ratio: expected a fraction in [0, 1), got {self.warmup_ratio}")
+            raise InputError(f"scheduler.warmup_ratio: expected a fraction in [0, 1), got {self.warmup_ratio}")
         if self.decay not in DECAYS:
-            raise ValueError(f"scheduler.decay: expected one of {DECAYS}, got {self.decay!r}")
+            raise InputError(f"scheduler.decay: expected one of {DECAYS}, got {self.decay!r}")
         warmup = self.warmup_steps(num_training_steps)
         if self.decay == "cosine":
             return get_cosine_schedule_with_warmup(optimizer, warmup, num_training_steps)

@@ -18,6 +18,8 @@ from transformers.models.qwen2_vl import Qwen2VLImageProcessor
 from transformers.models.qwen3_5 import Qwen3_5Config, Qwen3_5ForConditionalGeneration, Qwen3_5Tokenizer
 from transformers.models.qwen3_vl import Qwen3VLProcessor, Qwen3VLVideoProcessor
 
+from lerobot_cotinyvla.errors import OutputExistsError
+
 QWEN3_5_SPECIAL_TOKENS = (
     "<|endoftext|>",
     "<|im_start|>",
@@ -177,11 +179,11 @@ def write_tiny_backbone(folder: str | Path, seed: int = 0, overwrite: bool = Fal
     folder = Path(folder)
     if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
         if not (folder / WRITTEN_BY_US).is_file():
-            raise FileExistsError(
+            raise OutputExistsError(
                 f"{folder} exists and was not written by `cotinyvla tiny-backbone`; choose a new folder"
             )
         if not overwrite:
-            raise FileExistsError(f"{folder} holds a tiny backbone written earlier; pass --overwrite to replace it")
+            raise OutputExistsError(f"{folder} holds a tiny backbone written earlier; pass --overwrite to replace it")
     tokenizer = train_tokenizer()
     processor = tiny_processor(tokenizer)
     config = Qwen3_5Config(

@@ -21,6 +21,7 @@ from lerobot.datasets.language import LANGUAGE_PERSISTENT
 from torch.nn.utils.rnn import pad_sequence
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex, CoTLabels, labels_at
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
 from lerobot_cotinyvla.policy.prompt_layout import PromptLayout, TokenSegment
@@ -44,7 +45,7 @@ class TrainingStreamBuilder:
         if self.label_index is not None:
             return self.label_index.labels(int(batch["episode_index"][i]), timestamp)
         if self.config.use_plan or self.config.use_think:
-            raise ValueError(
+            raise InputError(
                 f"use_plan={self.config.use_plan} / use_think={self.config.use_think} but neither the batch "
                 f"('{LANGUAGE_PERSISTENT}') nor the policy (dataset metadata) provides CoT labels"
             )
@@ -67,13 +68,13 @@ class TrainingStreamBuilder:
         num_steps = None
         if config.use_plan:
             if labels.plan is None:
-                raise ValueError(f"{LANGUAGE_PERSISTENT}: the sample's episode has no 'plan' row but use_plan is on")
+                raise InputError(f"{LANGUAGE_PERSISTENT}: the sample's episode has no 'plan' row but use_plan is on")
             num_steps = len(parse_plan(labels.plan))
             episode = episode + layout.plan_span(labels.plan, target=True)
         chunk = layout.chunk_prefix()
         if config.use_think:
             if labels.think is None:
-                raise ValueError(f"{LANGUAGE_PERSISTENT}: no 'subtask' (THINK) row at or before the sample's time")
+                raise InputError(f"{LANGUAGE_PERSISTENT}: no 'subtask' (THINK) row at or before the sample's time")
             parse_think(labels.think, num_steps)
             chunk = chunk + layout.think_span(labels.think, target=True)
         return episode, chunk + layout.query()

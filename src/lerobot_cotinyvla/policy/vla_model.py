@@ -9,6 +9,7 @@ import torch
 from torch import nn
 from transformers.cache_utils import Cache
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.backbone import build_backbone, set_attention_implementation
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.kernels.hybrid_cache import enable_multi_token_continuation
@@ -146,11 +147,11 @@ class CoTinyVLAModel(nn.Module):
         proprio_positions = input_ids == self.layout.proprio_id
         if proprio_positions.any():
             if state is None:
-                raise ValueError("the stream has a <|proprio|> token but no state was given")
+                raise InputError("the stream has a <|proprio|> token but no state was given")
             proprio = self.proprio_projector(state.to(parameter_dtype(self.proprio_projector))).to(embeds.dtype)
             counts = proprio_positions.sum(-1)
             if not bool((counts == 1).all()):
-                raise ValueError(f"each stream needs exactly one <|proprio|> token, got {counts.tolist()}")
+                raise InputError(f"each stream needs exactly one <|proprio|> token, got {counts.tolist()}")
             embeds = torch.where(proprio_positions.unsqueeze(-1), proprio.unsqueeze(1), embeds)
         return embeds
 

@@ -22,6 +22,7 @@ from contextlib import contextmanager, nullcontext
 
 import torch
 
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.inference.decoding import SchemaThinkDecoder, Span, StreamCursor, greedy_span
 from lerobot_cotinyvla.policy.inference.episode_state import EpisodeState, PendingWindow, Stream, frame_at
@@ -77,7 +78,7 @@ class ClosedLoopEngine:
         if not self.episodes:
             self.episodes = [EpisodeState(frames=deque(maxlen=self.window_steps)) for _ in range(patches.shape[0])]
         if len(self.episodes) != patches.shape[0]:
-            raise ValueError(f"batch has {patches.shape[0]} environments, the episode has {len(self.episodes)}")
+            raise InputError(f"batch has {patches.shape[0]} environments, the episode has {len(self.episodes)}")
         for episode, frame_patches, frame_grid in zip(self.episodes, patches, grid, strict=True):
             frame = self.occluded((frame_patches, frame_grid))
             episode.step += 1
@@ -359,7 +360,7 @@ class ClosedLoopEngine:
 
     def check_capacity(self, stream: Stream, ids: list[int]) -> None:
         if self.graphs is not None and stream.tokens + len(ids) > self.graphs.max_tokens:
-            raise ValueError(
+            raise InputError(
                 f"static_cache_tokens: the stream needs {stream.tokens + len(ids)} tokens, the static cache holds "
                 f"{self.graphs.max_tokens}; raise --policy.static_cache_tokens"
             )

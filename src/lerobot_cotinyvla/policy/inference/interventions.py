@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import torch
 
 from lerobot_cotinyvla.data.paraphrase import paraphrases_for
+from lerobot_cotinyvla.errors import InputError
 
 INTERVENTIONS = {
     "none": "the policy as trained",
@@ -43,9 +44,9 @@ class Intervention:
     def __post_init__(self) -> None:
         if self.name not in INTERVENTIONS:
             choices = "\n".join(f"  {name}: {what}" for name, what in INTERVENTIONS.items())
-            raise ValueError(f"test_time_intervention: unknown {self.name!r}; expected one of\n{choices}")
+            raise InputError(f"test_time_intervention: unknown {self.name!r}; expected one of\n{choices}")
         if self.name == "given_plan" and not self.text:
-            raise ValueError("test_time_intervention=given_plan needs the PLAN text in --policy.intervention_text")
+            raise InputError("test_time_intervention=given_plan needs the PLAN text in --policy.intervention_text")
 
     @property
     def removes_reasoning(self) -> bool:
@@ -75,7 +76,7 @@ class Intervention:
         try:
             return paraphrases_for(instruction, self.paraphrase_seed)[0]
         except (RuntimeError, ValueError) as e:
-            raise ValueError(
+            raise InputError(
                 f"test_time_intervention=paraphrase: the controlled lexicon has no paraphrase of {instruction!r}; "
                 "give one with --policy.intervention_text"
             ) from e
