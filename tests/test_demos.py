@@ -7,7 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from lerobot_cotinyvla.data.demos import record_demos
+from lerobot_cotinyvla.data.demos import check_recording_matches, record_demos, recording_arguments
+from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 
 needs_libero = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
@@ -33,6 +34,18 @@ def test_noisy_repeat_starts_from_its_init_state_and_is_pushed_off_the_clean_pat
     clean, noisy = states[:30], states[30:]
     np.testing.assert_allclose(noisy[0], clean[0], atol=1e-6)  # same init state, not the next one
     assert np.abs(noisy[-1, :3] - clean[-1, :3]).max() > 0.005  # metres: the noise moved the arm
+    # The recording keeps its arguments: the same ones match, another episode count is named with both values.
+    asked = recording_arguments([("libero_spatial", 0)], 1, 30, 32, 0, True, 1, 0.3, ExpertSettings())
+    check_recording_matches(tmp_path / "demos", asked)
+    with pytest.raises(ValueError, match=r"episodes_per_task: recorded 1, asked 2\); remove it or choose a new folder"):
+        check_recording_matches(tmp_path / "demos", {**asked, "episodes_per_task": 2})
+
+
+def test_a_folder_without_recorded_arguments_is_not_taken_for_a_matching_recording(tmp_path):
+    (tmp_path / "old" / "meta").mkdir(parents=True)
+    asked = recording_arguments([("libero_spatial", 0)], 1, 30, 32, 0, False, 0, 0.2, ExpertSettings())
+    with pytest.raises(ValueError, match=r"no meta/cotinyvla_recording.json"):
+        check_recording_matches(tmp_path / "old", asked)
 
 
 @pytest.mark.parametrize(("repeats", "noise"), [(-1, 0.3), (1, 0.0), (1, 1.5)])

@@ -20,7 +20,14 @@ import sys
 from pathlib import Path
 
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
-from lerobot_cotinyvla.data.demos import record_demos, success_table
+from lerobot_cotinyvla.data.demos import (
+    DEFAULT_ACTION_NOISE,
+    DEFAULT_SEED,
+    check_recording_matches,
+    record_demos,
+    recording_arguments,
+    success_table,
+)
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 from lerobot_cotinyvla.errors import OutputExistsError
@@ -137,6 +144,17 @@ def quickstart(
     print("[1/6] tiny Qwen3.5 backbone", flush=True)
     backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
+    recording = recording_arguments(
+        [(suite, task_id) for task_id in range(tasks)],
+        episodes_per_task,
+        max_steps,
+        model_image_size,
+        DEFAULT_SEED,
+        False,
+        noisy_repeats,
+        DEFAULT_ACTION_NOISE,
+        QUICKSTART_EXPERT,
+    )
     if not dataset.exists():
         print(f"[2/6] scripted expert: {tasks} {suite} task(s) x {episodes_per_task} init state(s)", flush=True)
         results = record_demos(
@@ -150,6 +168,7 @@ def quickstart(
         )
         print(success_table(results))
     else:
+        check_recording_matches(dataset, recording)  # held-out init states are split by these arguments
         print(f"[2/6] reusing the recording in {dataset}", flush=True)
     print("[3/6] rule-teacher PLAN, a THINK per chunk and 20 paraphrases per instruction", flush=True)
     annotate(

@@ -23,10 +23,11 @@ share a dataset: their state and action sizes differ.
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 
@@ -117,6 +118,47 @@ def _frame_uint8(image: torch.Tensor) -> np.ndarray:
     return (image[0].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).numpy()
 
 
+RECORDING_FILE = Path("meta/cotinyvla_recording.json")  # the arguments a recording was made with
+DEFAULT_SEED, DEFAULT_ACTION_NOISE = 0, 0.2
+
+
+def recording_arguments(
+    tasks, episodes_per_task, max_steps, image_size, seed, keep_failures, noisy_repeats, action_noise, expert
+) -> dict:
+    """What `record_demos` writes to RECORDING_FILE (JSON types), so a later run can tell whether the
+    recording it finds is the one its own arguments would make."""
+    return {
+        "tasks": [[suite, int(task_id)] for suite, task_id in tasks],
+        "episodes_per_task": episodes_per_task,
+        "max_steps": max_steps,
+        "image_size": image_size,
+        "seed": seed,
+        "keep_failures": keep_failures,
+        "noisy_repeats": noisy_repeats,
+        "action_noise": action_noise if noisy_repeats else None,
+        "expert": asdict(expert),
+    }
+
+
+def check_recording_matches(root: Path, expected: dict) -> None:
+    """Refuse a recording made with other arguments than ``expected`` (`recording_arguments`), naming them."""
+    path = Path(root) / RECORDING_FILE
+    if not path.is_file():
+        raise InputError(
+            f"{root}: no {RECORDING_FILE}, so not known to match this run's arguments; remove it or choose a new folder"
+        )
+    found = json.loads(path.read_text())
+    differences = [
+        f"{name}: recorded {found.get(name)!r}, asked {value!r}"
+        for name, value in expected.items()
+        if found.get(name) != value
+    ]
+    if differences:
+        raise InputError(
+            f"{root} was recorded with other arguments ({'; '.join(differences)}); remove it or choose a new folder"
+        )
+
+
 def record_demos(
     root: str | Path,
     tasks: list[tuple[str, int]],
@@ -124,11 +166,11 @@ def record_demos(
     episodes_per_task: int = 1,
     max_steps: int = 220,
     image_size: int = 128,
-    seed: int = 0,
+    seed: int = DEFAULT_SEED,
     keep_failures: bool = False,
     repo_id: str = "local/cotinyvla_libero_demos",
     noisy_repeats: int = 0,
-    action_noise: float = 0.2,
+    action_noise: float = DEFAULT_ACTION_NOISE,
     expert: ExpertSettings | None = None,
 ) -> list[EpisodeResult]:
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
@@ -196,6 +238,10 @@ def record_demos(
         if not any(r.kept for r in results):
             raise RuntimeError("no episode was kept (the expert failed every task); nothing to write")
         dataset.finalize()
+        arguments = recording_arguments(
+            tasks, episodes_per_task, max_steps, image_size, seed, keep_failures, noisy_repeats, action_noise, settings
+        )
+        (staging / RECORDING_FILE).write_text(json.dumps(arguments, indent=2) + "\n")
         staging.rename(root)
     finally:
         shutil.rmtree(staging.parent, ignore_errors=True)
