@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -34,7 +35,7 @@ def test_policy_returns_valid_actions_for_libero_observations(libero_policy):
             assert observation["observation.state"].shape == (1, 8)
             observation["task"] = [env.task_description]
             action = postprocessor(policy.select_action(preprocessor(observation)))
-            assert action.shape == (1, 7) and bool((action.abs() <= 1.0).all())
+            assert action.shape == (1, 7)
             raw, _, _, _, _ = env.step(action[0].numpy())
         assert isinstance(raw["pixels"]["image"], np.ndarray) and raw["pixels"]["image"].std() > 0
     finally:
@@ -153,9 +154,17 @@ def test_lerobot_eval_records_each_episode_on_init_state_k_at_batch_sizes_1_and_
         assert record["seed"] == records[3][key]["seed"] == episode_seed(7, "libero_spatial", 0, key[1])
         assert record["steps"] == 9 and len(record["chunks"]) == 2  # chunks at steps 0 and 8
         assert [c["step"] for c in record["chunks"]] == [0, 8]
-    # The two runs pair episode by episode, init states checked (one policy, greedy: the same outcomes).
+    # The two runs pair episode by episode, their init states checked: all 4 episodes pair, and a record
+    # that claims another init state for one of them is refused (the outcomes, all failures of an
+    # untrained policy, say nothing here; tests/test_report.py counts discordant pairs).
     paired = build_report([str(runs[1]), str(runs[3])], paired=(str(runs[1]), str(runs[3]))).paired
-    assert (paired.episodes, paired.b, paired.c) == (4, 0, 0)
+    assert paired.episodes == 4
+    tampered = shutil.copytree(runs[3], tmp_path / "tampered")
+    lines = [json.loads(line) for line in (tampered / "records" / "episodes.jsonl").read_text().splitlines()]
+    lines[2]["init_state"] += 10
+    (tampered / "records" / "episodes.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    with pytest.raises(ValueError, match=r"--paired: 1 episodes start from different init states"):
+        build_report([str(runs[1]), str(tampered)], paired=(str(runs[1]), str(tampered)))
     for out in runs.values():
         report = build_report([str(out)])  # joins every record to eval_info.json's success, or raises
         assert len(report.runs[0].records) == 4

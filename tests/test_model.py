@@ -176,11 +176,17 @@ def test_the_stream_is_not_a_chat_turn_but_a_0_1_checkpoint_keeps_its_open_user_
     assert layout.tokenizer.decode(layout.episode_prefix("pick up the bowl").ids).startswith("<|im_start|>user\n")
 
 
-def test_select_action_returns_one_action_in_the_dataset_range(make_config, stats):
+@pytest.mark.parametrize("bias", [5.0, -5.0])
+def test_a_head_output_beyond_the_range_executes_the_datasets_bound(make_config, stats, bias):
+    """The head's raw output is clamped to [-1, 1] normalised and un-normalised by the dataset's min/max:
+    an output far past either end executes exactly the recorded maximum (0.5) or minimum (-0.5)."""
     policy, pre, post = build(make_config, stats)
+    with torch.no_grad():
+        policy.model.action_head[-1].weight.zero_()
+        policy.model.action_head[-1].bias.fill_(bias)
     action = post(policy.select_action(pre(env_observation())))
     assert action.shape == (1, 7)
-    assert bool((action.abs() <= 0.5 + 1e-6).all())
+    torch.testing.assert_close(action, torch.full((1, 7), 0.5 if bias > 0 else -0.5))
 
 
 def test_the_linear_head_fits_actions_at_the_ends_of_the_range_where_tanh_lags(make_config, stats):
@@ -200,7 +206,6 @@ def test_the_linear_head_fits_actions_at_the_ends_of_the_range_where_tanh_lags(m
             loss.backward()
             optimizer.step()
         final_l1[output] = loss.item()
-        assert model.bounded_action_chunk(query).abs().max() <= 1.0  # executed actions stay in the range
     assert final_l1["linear"] < 0.015 < final_l1["tanh"], final_l1
 
 
