@@ -80,3 +80,13 @@ def test_robustness_configs_run_every_cell_of_the_offline_suite_on_the_papers_bu
     assert len(groups) == 1 + 7 * 5 and groups[0] == f"libero_{suite}@stock-0"
     assert robust.episode_length == budget and (robust.observation_height, robust.observation_width) == (256, 256)
     assert config["eval"]["n_episodes"] == 10 and config["seed"] == 7
+
+
+def test_the_tiny_cpu_config_is_the_quickstarts_preset():
+    """configs/policy/tiny_cpu.yaml is what `cotinyvla quickstart` trains with: the two must not drift."""
+    from lerobot_cotinyvla.quickstart import CPU_PRESET
+
+    config = yaml.safe_load((CONFIGS / "policy" / "tiny_cpu.yaml").read_text())
+    for name, value in CPU_PRESET.items():
+        assert config["policy"][name.removeprefix("policy.")] == value, name
+    assert config["batch_size"] == 8 and config["policy"]["image_size"] == 64

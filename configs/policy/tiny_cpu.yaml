@@ -1,13 +1,20 @@
-# The quickstart's model: a tiny random Qwen3.5 (`cotinyvla tiny-backbone DIR`) trained on the CPU.
-#   lerobot-train --config_path=configs/policy/tiny_cpu.yaml --policy.backbone=DIR --dataset.root=...
+# The quickstart's model and its CPU preset (quickstart.CPU_PRESET; docs/training.md, "The CPU preset"):
+# a tiny random Qwen3.5 (`cotinyvla tiny-backbone DIR`) trained from scratch on the CPU.
+#   OMP_NUM_THREADS=1 lerobot-train --config_path=configs/policy/tiny_cpu.yaml --policy.backbone=DIR \
+#     --dataset.repo_id=local/demos --dataset.root=... --steps=800
 policy:
   type: cotinyvla
   device: cpu
   push_to_hub: false
-  proprio_hidden_dim: 64
-  action_head_hidden_dim: 64
+  image_size: 64
+  proprio_hidden_dim: 256
+  action_head_hidden_dim: 256
+  optimizer_lr_backbone: 0.001
+  optimizer_lr_heads: 0.003
+  scheduler_decay: cosine
   max_plan_tokens: 192
   max_think_tokens: 120
-num_workers: 0
+batch_size: 8
+num_workers: 1
 wandb:
   enable: false

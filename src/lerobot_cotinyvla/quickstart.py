@@ -87,7 +87,7 @@ def run_training(command: list[str], log_path: Path) -> list[tuple[int, float]]:
 
     One compute thread unless the caller's environment sets one: the data-loading worker decodes the
     next batch on the other core, where two threads made the step and the worker fight over two cores
-    (0.87 s a step at batch 8 on 2 cores against 0.5 s).
+    (0.87 s a step at batch 8 on 2 cores against 0.50-0.66 s).
     """
     losses = []
     env = {"OMP_NUM_THREADS": "1", **os.environ}
