@@ -144,8 +144,9 @@ def quickstart(
     print("[1/6] tiny Qwen3.5 backbone", flush=True)
     backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
+    task_list = [(suite, task_id) for task_id in range(tasks)]
     recording = recording_arguments(
-        [(suite, task_id) for task_id in range(tasks)],
+        task_list,
         episodes_per_task,
         max_steps,
         model_image_size,
@@ -159,7 +160,7 @@ def quickstart(
         print(f"[2/6] scripted expert: {tasks} {suite} task(s) x {episodes_per_task} init state(s)", flush=True)
         results = record_demos(
             dataset,
-            [(suite, task_id) for task_id in range(tasks)],
+            task_list,
             episodes_per_task=episodes_per_task,
             max_steps=max_steps,
             image_size=model_image_size,  # the model's frame size: no resize, a quarter of the pixels to decode

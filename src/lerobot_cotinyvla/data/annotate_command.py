@@ -56,12 +56,13 @@ def add_annotate_command(subcommands) -> None:
 
 def run_annotate(args: argparse.Namespace) -> None:
     from lerobot_cotinyvla.data.annotate import annotate, rule_labeller, teacher_labeller
-    from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, VisionLanguageTeacher
     from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
     from lerobot_cotinyvla.envs.kitchen import kitchen_instructions
 
     root = Path(args.root)
     if args.teacher == "http":
+        from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, VisionLanguageTeacher
+
         if not args.base_url or not args.model:
             raise SystemExit("--teacher http needs --base-url and --model (the served teacher)")
         if args.think_every_chunk:
