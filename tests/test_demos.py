@@ -53,3 +53,33 @@ def test_noisy_repeat_settings_out_of_range_are_refused_before_anything_is_writt
     with pytest.raises(ValueError, match="noisy_repeats"):
         record_demos(tmp_path / "demos", [("libero_spatial", 0)], noisy_repeats=repeats, action_noise=noise)
     assert not (tmp_path / "demos").exists()
+
+
+@needs_libero
+def test_episodes_recorded_side_by_side_are_the_ones_recorded_one_after_another(tmp_path):
+    """Two simulator processes write the same dataset, in the same order, as one."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    tasks = [("libero_spatial", 0), ("libero_spatial", 1)]
+    columns = {}
+    for workers in (1, 2):
+        results = record_demos(
+            tmp_path / f"demos{workers}", tasks, max_steps=12, image_size=32, keep_failures=True, workers=workers
+        )
+        assert [(r.task_id, r.steps) for r in results] == [(0, 12), (1, 12)]
+        dataset = LeRobotDataset("local/cotinyvla_libero_demos", root=tmp_path / f"demos{workers}")
+        rows = [dataset[i] for i in range(len(dataset))]
+        columns[workers] = {
+            key: np.stack([row[key].numpy() for row in rows])
+            for key in ("observation.state", "action", "observation.images.image", "observation.images.image2")
+        }
+        columns[workers]["task"] = [row["task"] for row in rows]
+    for key, one_after_another in columns[1].items():
+        np.testing.assert_array_equal(np.asarray(columns[2][key]), np.asarray(one_after_another), err_msg=key)
+    assert columns[1]["task"][0] != columns[1]["task"][-1]  # both tasks are in it, task 0 first
+
+
+def test_workers_below_one_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="workers=0: expected at least 1"):
+        record_demos(tmp_path / "demos", [("libero_spatial", 0)], workers=0)
+    assert not (tmp_path / "demos").exists()

@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from lerobot_cotinyvla.data.demos import privileged_state
+from lerobot_cotinyvla.data.expert_episodes import privileged_state
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert, yaw_error
 from lerobot_cotinyvla.envs.libero import make_task_env
 

@@ -34,6 +34,7 @@ def _demos(args: argparse.Namespace) -> None:
         noisy_repeats=args.noisy_repeats,
         action_noise=args.action_noise,
         expert=ExpertSettings(descent_radius=args.descent_radius, via_tolerance=args.via_tolerance),
+        workers=args.workers,
     )
     table = success_table(results)
     print(table)
@@ -146,6 +147,9 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--descent-radius", type=float, default=0.0, help="LIBERO expert: descend from this far (m)")
     parser.add_argument(
         "--via-tolerance", type=float, help="LIBERO expert: leave via points (hover, lift, carry) this close (m)"
+    )
+    parser.add_argument(
+        "--workers", type=int, help="simulator processes recording episodes side by side (default: one per core)"
     )
     parser.add_argument("--report", help="write the per-task success table (markdown) here")
     parser.set_defaults(run=_demos)

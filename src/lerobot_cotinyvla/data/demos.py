@@ -6,14 +6,11 @@ position, axis-angle, two finger joints), so a policy trained on the recording s
 it saw in training. The dataset is written into a staging folder and moved into place at the end: an
 interrupted run leaves no half-written dataset.
 
-Noisy repeats (DART, Laskey et al. 2017) give a policy the states off the expert's path that a
-handful of clean demonstrations lack: the arm executes the expert's action plus temporally correlated
-noise on the approach (until the expert first closes the gripper: a push while the fingers close or
-while a bowl hangs from its rim loses the grasp, and the expert then fails), the expert corrects from
-wherever the noise took it, and the dataset's `action` column holds the expert's clean action (the
-label), not the executed one. Without them a policy trained on two
-demonstrations per task learns *when* the expert closes the gripper rather than *where*: it closes on
-schedule above a bowl it has not reached (docs/training.md).
+Episodes are simulated in worker processes, one per core (`data/expert_episodes.py`), and written
+in order. Noisy repeats (DART) push the arm off the expert's path on the approach; the expert corrects
+and its clean action is the label. Without them a policy trained on two demonstrations per task
+learns *when* the expert closes the gripper rather than *where*: it closes on schedule above a bowl
+it has not reached (docs/training.md).
 
 Franka Kitchen episodes (suite `franka_kitchen`, `envs/kitchen.py`) hold the env's observations as
 lerobot-eval receives them (both rendered views, the 9 joint positions) and the Kitchen expert's 9
@@ -27,27 +24,28 @@ import json
 import shutil
 import tempfile
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
-import numpy as np
-import torch
 from tqdm import tqdm
 
-from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS, KitchenExpert
+from lerobot_cotinyvla.data.expert_episodes import (
+    THIRD_PERSON_KEY,
+    WRIST_KEY,
+    EpisodeResult,
+    EpisodeRun,
+    EpisodeSimulator,
+    simulate_episodes,
+)
+from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS
 from lerobot_cotinyvla.data.rule_teacher import plan_units
-from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert
-from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS, KitchenTaskEnv
-from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation, suite_instructions
+from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
+from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS
+from lerobot_cotinyvla.envs.libero import suite_instructions
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
 
-THIRD_PERSON_KEY = "observation.images.image"
-WRIST_KEY = "observation.images.image2"
 LIBERO_FPS = 20
-# Per-step correlation of the noise added in noisy repeats: a drift over ~10 steps (0.5 s) that the
-# expert has to correct, rather than white noise that the controller averages away.
-NOISE_CORRELATION = 0.9
 
 
 def libero_features(image_size: int) -> dict:
@@ -100,22 +98,6 @@ def success_table(results: Sequence[EpisodeResult]) -> str:
     total = sum(r.success for r in results)
     lines.append(f"| all | | | {total}/{len(results)} ({100 * total / max(1, len(results)):.0f}%) |")
     return "\n".join(lines)
-
-
-@dataclass
-class EpisodeResult:
-    suite: str
-    task_id: int
-    instruction: str
-    success: bool
-    steps: int
-    kept: bool
-    init_state: int
-    action_noise: float
-
-
-def _frame_uint8(image: torch.Tensor) -> np.ndarray:
-    return (image[0].permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).numpy()
 
 
 RECORDING_FILE = Path("meta/cotinyvla_recording.json")  # the arguments a recording was made with
@@ -172,13 +154,16 @@ def record_demos(
     noisy_repeats: int = 0,
     action_noise: float = DEFAULT_ACTION_NOISE,
     expert: ExpertSettings | None = None,
+    workers: int | None = None,
 ) -> list[EpisodeResult]:
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
 
     Episode ``e`` of a task starts from LIBERO's init state ``e`` (as lerobot-eval's episode ``e``
     does) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
     position actions carry correlated noise of standard deviation ``action_noise``. ``expert``: the
-    LIBERO expert's settings (default `ExpertSettings()`).
+    LIBERO expert's settings (default `ExpertSettings()`). ``workers``: simulator processes (default one
+    per core); the recording is the same whatever their number. They are spawned, so a script that
+    calls this with more than one needs Python's `if __name__ == "__main__":` guard.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -187,6 +172,8 @@ def record_demos(
             f"noisy_repeats={noisy_repeats}, action_noise={action_noise}: expected noisy_repeats >= 0 and, "
             "with repeats, 0 < action_noise <= 1 (the noise's standard deviation in the env's action units)"
         )
+    if workers is not None and workers < 1:
+        raise InputError(f"workers={workers}: expected at least 1 simulator process")
     kitchen = {suite == KITCHEN_SUITE for suite, _ in tasks}
     if len(kitchen) > 1:
         raise InputError(
@@ -211,29 +198,32 @@ def record_demos(
             robot_type="franka_panda",
             use_videos=False,
         )
-        runs = [(init_state, noise) for init_state in range(episodes_per_task) for noise in range(1 + noisy_repeats)]
-        progress = tqdm(total=len(tasks) * len(runs), desc="recording demos", unit="episode")
         settings = expert or ExpertSettings()
-        record = partial(_record_episode, dataset, max_steps=max_steps, keep_failures=keep_failures, settings=settings)
-        for suite_name, task_id in tasks:
-            if kitchen:
-                env = KitchenTaskEnv(task_id, image_size=image_size, episode_length=max_steps)
-            else:
-                env, env_preprocessor = make_task_env(suite_name, task_id, image_size)
-            try:
-                for init_state, repeat in runs:
-                    noise = np.random.default_rng([seed, task_id, init_state, repeat]) if repeat else None
-                    if kitchen:
-                        results.append(_record_kitchen_episode(dataset, env, init_state, keep_failures))
-                    else:
-                        noise_std = action_noise if repeat else 0.0
-                        results.append(record(env, env_preprocessor, suite_name, task_id, init_state, noise_std, noise))
-                    progress.update()
-                    last = results[-1]
-                    progress.write(f"{last.suite}/{last.task_id}: success={last.success} after {last.steps} steps")
-                    progress.set_postfix(kept=sum(r.kept for r in results))
-            finally:
-                env.close()
+        runs = [
+            EpisodeRun(suite_name, task_id, init_state, repeat)
+            for suite_name, task_id in tasks
+            for init_state in range(episodes_per_task)
+            for repeat in range(1 + noisy_repeats)
+        ]
+        simulator = partial(
+            EpisodeSimulator,
+            max_steps=max_steps,
+            image_size=image_size,
+            seed=seed,
+            action_noise=action_noise,
+            settings=settings,
+        )
+        progress = tqdm(total=len(runs), desc="recording demos", unit="episode")
+        for result, frames in simulate_episodes(simulator, runs, workers):
+            result.kept = result.success or keep_failures
+            if result.kept:
+                for frame in frames:
+                    dataset.add_frame(frame)
+                dataset.save_episode()
+            results.append(result)
+            progress.update()
+            progress.write(f"{result.suite}/{result.task_id}: success={result.success} after {result.steps} steps")
+            progress.set_postfix(kept=sum(r.kept for r in results))
         progress.close()
         if not any(r.kept for r in results):
             raise RuntimeError("no episode was kept (the expert failed every task); nothing to write")
@@ -246,102 +236,3 @@ def record_demos(
     finally:
         shutil.rmtree(staging.parent, ignore_errors=True)
     return results
-
-
-def privileged_state(simulator, target: str) -> dict:
-    """The simulator's observation dict, plus the position of a target that is not an object.
-
-    Objects come with `<name>_pos`; targets such as `flat_stove_1_cook_region` are sites, fixtures such
-    as `desk_caddy_1` are bodies (`<name>_main`).
-    """
-    state = simulator._get_observations()
-    if f"{target}_pos" not in state:
-        model, data = simulator.sim.model, simulator.sim.data
-        if target in model.site_names:
-            state[target] = np.array(data.site_xpos[model.site_name2id(target)])
-        else:
-            body = target if target in model.body_names else f"{target}_main"
-            state[target] = np.array(data.body_xpos[model.body_name2id(body)])
-    return state
-
-
-def _save_or_drop(dataset, kept: bool) -> None:
-    if kept:
-        dataset.save_episode()
-    else:
-        dataset.clear_episode_buffer()
-
-
-def _record_kitchen_episode(dataset, env: KitchenTaskEnv, episode: int, keep_failures: bool) -> EpisodeResult:
-    raw, _ = env.reset(seed=episode)
-    expert = KitchenExpert(env.model, env.data, env.task)
-    success, steps, done = False, 0, False
-    while not done:
-        action = expert.act().astype(np.float32)
-        dataset.add_frame(
-            {
-                THIRD_PERSON_KEY: raw["pixels"]["image"],
-                WRIST_KEY: raw["pixels"]["image2"],
-                "observation.state": raw["agent_pos"].astype(np.float32),
-                "action": action,
-                "task": env.task_description,
-            }
-        )
-        raw, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        success, done = info["is_success"], terminated or truncated
-    _save_or_drop(dataset, success or keep_failures)
-    return EpisodeResult(
-        KITCHEN_SUITE, env.task_id, env.task_description, success, steps, success or keep_failures, episode, 0.0
-    )
-
-
-def _record_episode(
-    dataset,
-    env,
-    env_preprocessor,
-    suite_name: str,
-    task_id: int,
-    init_state: int,
-    noise_std: float,
-    noise_rng,
-    *,
-    max_steps: int,
-    keep_failures: bool,
-    settings: ExpertSettings,
-):
-    env.init_state_id = init_state
-    raw, _ = env.reset(seed=init_state)
-    simulator = env._env.env  # robosuite env under LIBERO's wrapper: privileged object poses for the expert
-    expert = PickPlaceExpert.for_env(simulator, settings)
-    success = False
-    steps = 0
-    drift = np.zeros(3)
-    for step in range(1, max_steps + 1):
-        steps = step
-        observation = policy_observation(raw, env_preprocessor)
-        action = expert.act(privileged_state(simulator, expert.target_name))
-        executed = action
-        if noise_rng is not None and expert.phase < Phase.CLOSE:
-            innovation = noise_rng.normal(0.0, noise_std * np.sqrt(1 - NOISE_CORRELATION**2), 3)
-            drift = NOISE_CORRELATION * drift + innovation
-            executed = action.copy()
-            executed[:3] = np.clip(action[:3] + drift, -1.0, 1.0)
-        dataset.add_frame(
-            {
-                THIRD_PERSON_KEY: _frame_uint8(observation[THIRD_PERSON_KEY]),
-                WRIST_KEY: _frame_uint8(observation[WRIST_KEY]),
-                "observation.state": observation["observation.state"][0].numpy().astype(np.float32),
-                "action": action,
-                "task": env.task_description,
-            }
-        )
-        raw, _, terminated, _, info = env.step(executed)
-        if info.get("is_success", False):
-            success = True
-            break
-        if terminated:
-            break
-    kept = success or keep_failures
-    _save_or_drop(dataset, kept)
-    return EpisodeResult(suite_name, task_id, env.task_description, success, steps, kept, init_state, noise_std)
