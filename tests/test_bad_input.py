@@ -186,3 +186,23 @@ def test_frames_outside_lerobots_image_convention_are_refused(make_config, stats
     observation[THIRD] = frame(observation[THIRD])
     with pytest.raises(ValueError, match=message):
         preprocessor(observation)
+
+
+@pytest.mark.parametrize(
+    ("feature_type", "mode", "supported"),
+    [("ACTION", "MEAN_STD", "MIN_MAX"), ("VISUAL", "MEAN_STD", "IDENTITY"), ("ACTION", None, "MIN_MAX")],
+)
+def test_normalisation_modes_the_model_would_undo_are_refused(make_config, feature_type, mode, supported):
+    """A MEAN_STD action would be clipped at one sigma by the [-1, 1] clamp; MEAN_STD frames are clamped back."""
+    from lerobot.configs import NormalizationMode
+
+    mapping = dict(make_config().normalization_mapping)
+    if mode is None:
+        del mapping[feature_type]
+    else:
+        mapping[feature_type] = NormalizationMode(mode)
+    with pytest.raises(ValueError, match=rf"normalization_mapping\['{feature_type}'\]: .*only {supported} .*got "):
+        make_config(normalization_mapping=mapping)
+    mapping["STATE"] = NormalizationMode.MIN_MAX  # the state feeds an MLP: any mode
+    mapping[feature_type] = NormalizationMode(supported)
+    assert make_config(normalization_mapping=mapping).normalization_mapping["STATE"] is NormalizationMode.MIN_MAX

@@ -18,6 +18,16 @@ ACTION_HEAD_OUTPUTS = ("linear", "tanh")
 ATTENTION_IMPLEMENTATIONS = ("short_query", "sdpa", "flash_attention_2")
 
 
+# The feature types whose normalisation the model relies on (STATE feeds an MLP: any mode will do).
+SUPPORTED_NORMALIZATION = {
+    "VISUAL": (NormalizationMode.IDENTITY, "the backbone's image processor normalises frames in [0, 1] itself"),
+    "ACTION": (
+        NormalizationMode.MIN_MAX,
+        "the executed chunk is clamped to [-1, 1], the dataset's action range only in min/max units",
+    ),
+}
+
+
 @PreTrainedConfig.register_subclass("cotinyvla")
 @dataclass
 class CoTinyVLAConfig(PreTrainedConfig):
@@ -181,6 +191,13 @@ class CoTinyVLAConfig(PreTrainedConfig):
             raise InputError(
                 f"action_head_output: expected one of {ACTION_HEAD_OUTPUTS}, got {self.action_head_output!r}"
             )
+        for feature_type, (supported, why) in SUPPORTED_NORMALIZATION.items():
+            mode = self.normalization_mapping.get(feature_type)
+            if mode != supported:
+                raise InputError(
+                    f"normalization_mapping['{feature_type}']: CoTinyVLA supports only {supported.value} ({why}), "
+                    f"got {mode.value if isinstance(mode, NormalizationMode) else mode!r}"
+                )
         if self.frames_per_view < 1:
             raise InputError(f"frames_per_view: expected at least 1, got {self.frames_per_view}")
         if self.n_action_steps > self.chunk_size:
