@@ -7,10 +7,12 @@ datasets are labelled 10 fps but hold one row per 20 Hz step); only `dataset_fps
 import pytest
 import torch
 from datasets_for_tests import build_dataset
+from helpers import env_observation
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
 ROWS = 40
 DUE_ROW = 30  # late enough that no window offset is clamped at the episode start
@@ -53,3 +55,29 @@ def test_a_truly_subsampled_dataset_says_so_with_dataset_fps(make_config, tmp_pa
     assert config.observation_delta_indices == [-7, -6, -5, -4, -3, -2, -1, 0]  # consecutive rows
     torch.testing.assert_close(states, expected, rtol=0, atol=0)
     assert offsets == [step - 40 for step in policy.engine.window_steps_of(40)] == list(range(-14, 1, 2))
+
+
+def test_a_subsampled_chunk_lasts_as_long_in_execution_as_in_the_recording(make_config, stats, tmp_path):
+    """At dataset_fps=10 on a 20 Hz env a training chunk is 8 rows, 16 control steps of the recording; the
+    engine holds each row's action for 2 steps, so a chunk is computed every 16 steps, not every 8."""
+    root = build_dataset(tmp_path / "data", episodes=1, frames=ROWS, fps=10)
+    config = make_config(dataset_fps=10, frame_stride=2, use_plan=False, use_think=False)
+    dataset = LeRobotDataset("local/cotinyvla_test", root=root)
+    windowed = LeRobotDataset(
+        "local/cotinyvla_test", root=root, delta_timestamps=resolve_delta_timestamps(config, dataset.meta)
+    )
+    rows = [dataset[row]["action"] for row in range(DUE_ROW, DUE_ROW + config.chunk_size)]
+    torch.testing.assert_close(windowed[DUE_ROW]["action"], torch.stack(rows), rtol=0, atol=0)
+
+    policy = CoTinyVLAPolicy(config, dataset_meta=dataset.meta).eval()
+    preprocessor, _ = make_cotinyvla_pre_post_processors(config, stats)
+    chunk = torch.linspace(-0.9, 0.9, config.chunk_size * 7).view(config.chunk_size, 7)
+    last = policy.model.action_head[-1]
+    with torch.no_grad():  # the head writes this chunk whatever it reads: each row has its own values
+        last.weight.zero_()
+        last.bias.copy_(chunk.flatten())
+        steps = 2 * 2 * config.n_action_steps
+        executed = [policy.select_action(preprocessor(env_observation(seed=step)))[0] for step in range(steps)]
+    expected = [chunk[(step // 2) % config.n_action_steps] for step in range(steps)]
+    torch.testing.assert_close(torch.stack(executed), torch.stack(expected))
+    assert [record.step for record in policy.chunk_records[0]] == [0, 16]

@@ -51,7 +51,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
             here must match the dataset's.
         dataset_fps: only for a dataset whose rows really are subsampled from the controller: the rate
             its rows were recorded at (e.g. 10 for every other step of a 20 Hz controller). A row is
-            then env_fps / dataset_fps control steps, and frame_stride must span whole rows.
+            then env_fps / dataset_fps control steps (a whole number): frame_stride must span whole
+            rows, and each executed row's action is held for that many steps, so a chunk of
+            chunk_size rows lasts as long in execution as in the recording.
         dtype: the compute dtype. Training keeps float32 master weights and computes in dtype under
             autocast (lerobot-train's Accelerate mixed precision follows it); inference (lerobot-eval)
             stores the weights in dtype.
@@ -226,12 +228,24 @@ class CoTinyVLAConfig(PreTrainedConfig):
             if self.static_cache_tokens < 1:
                 raise InputError(f"static_cache_tokens: expected at least 1, got {self.static_cache_tokens}")
         Intervention(self.test_time_intervention, self.intervention_text)  # validates the names
+        self.control_steps_per_row_int  # noqa: B018  (validates dataset_fps against env_fps)
         self.frame_stride_in_dataset_rows  # noqa: B018  (validates frame_stride against dataset_fps)
 
     @property
     def control_steps_per_row(self) -> Fraction:
         """Control steps a dataset row spans: 1 unless `dataset_fps` says the rows are subsampled."""
         return Fraction(self.env_fps, self.dataset_fps or self.env_fps)
+
+    @property
+    def control_steps_per_row_int(self) -> int:
+        """`control_steps_per_row` as the whole number of control steps each executed row is held for."""
+        steps = self.control_steps_per_row
+        if steps.denominator != 1:
+            raise InputError(
+                f"dataset_fps: {self.dataset_fps} rows per second is not a whole fraction of the {self.env_fps} Hz "
+                f"controller; expected a dataset_fps that divides env_fps (e.g. {self.env_fps // 2})"
+            )
+        return int(steps)
 
     @property
     def frame_stride_in_dataset_rows(self) -> int:

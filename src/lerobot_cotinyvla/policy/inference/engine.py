@@ -147,7 +147,10 @@ class ClosedLoopEngine:
         actions = []
         for env_index, episode in enumerate(self.episodes):
             if not episode.actions:
-                chunk = self.chunk(env_index, batch, state)[: self.config.n_action_steps]
+                rows = self.chunk(env_index, batch, state)[: self.config.n_action_steps]
+                # A row of a subsampled dataset (dataset_fps) spans several control steps: each is held for
+                # them, so a chunk lasts in execution as long as it did in the recording.
+                chunk = rows.repeat_interleave(self.config.control_steps_per_row_int, dim=0)
                 episode.actions.extend(chunk)
                 if self.intervention.streams_frames:  # its stream opens on the next observation
                     episode.next_window = PendingWindow(due_step=episode.step + len(chunk))
