@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from lerobot_cotinyvla.data.demos import check_recording_matches, record_demos, recording_arguments
+from lerobot_cotinyvla.data.demos import DEFAULT_SEED, check_recording_matches, record_demos, recording_arguments
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 
 needs_libero = pytest.mark.skipif(
@@ -35,7 +35,7 @@ def test_noisy_repeat_starts_from_its_init_state_and_is_pushed_off_the_clean_pat
     np.testing.assert_allclose(noisy[0], clean[0], atol=1e-6)  # same init state, not the next one
     assert np.abs(noisy[-1, :3] - clean[-1, :3]).max() > 0.005  # metres: the noise moved the arm
     # The recording keeps its arguments: the same ones match, another episode count is named with both values.
-    asked = recording_arguments([("libero_spatial", 0)], 1, 30, 32, 0, True, 1, 0.3, ExpertSettings())
+    asked = recording_arguments([("libero_spatial", 0)], 1, 30, 32, DEFAULT_SEED, True, 1, 0.3, ExpertSettings())
     check_recording_matches(tmp_path / "demos", asked)
     with pytest.raises(ValueError, match=r"episodes_per_task: recorded 1, asked 2\); remove it or choose a new folder"):
         check_recording_matches(tmp_path / "demos", {**asked, "episodes_per_task": 2})
@@ -83,3 +83,40 @@ def test_workers_below_one_are_refused(tmp_path):
     with pytest.raises(ValueError, match="workers=0: expected at least 1"):
         record_demos(tmp_path / "demos", [("libero_spatial", 0)], workers=0)
     assert not (tmp_path / "demos").exists()
+
+
+@needs_libero
+def test_lerobot_eval_starts_each_training_init_state_in_its_recorded_scene(tmp_path):
+    """A LIBERO scene is its init state and its seed (the seed places the cabinet and the other fixtures):
+    the protocol env's episode k at the protocol's seed is the recording's episode k, pixel for pixel."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
+
+    from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, prepare_libero
+    from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
+
+    record_demos(
+        tmp_path / "demos",
+        [("libero_spatial", 1)],
+        episodes_per_task=2,
+        max_steps=1,
+        image_size=64,
+        keep_failures=True,
+        workers=1,
+    )
+    dataset = LeRobotDataset("local/cotinyvla_libero_demos", root=tmp_path / "demos")
+    prepare_libero()
+    config = CoTinyVLALiberoEnv(
+        task="libero_spatial", task_ids=[1], episode_length=5, observation_height=64, observation_width=64
+    )
+    env = config.create_envs(n_envs=1)["libero_spatial"][1]
+    env_preprocessor, _ = config.get_env_processors()
+    try:
+        for episode in range(2):  # lerobot-eval seeds episode k with seed + k
+            raw, _ = env.reset(seed=[PROTOCOL_SEED + episode], options={NEW_ROLLOUT_OPTION: True})
+            observation = env_preprocessor(preprocess_observation(raw))
+            recorded = dataset[episode]
+            for key in ("observation.images.image", "observation.images.image2", "observation.state"):
+                np.testing.assert_array_equal(observation[key][0].numpy(), recorded[key].numpy(), err_msg=key)
+    finally:
+        env.close()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from lerobot_cotinyvla.data.annotate_command import add_annotate_command
-from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, PROTOCOL_SEED
 from lerobot_cotinyvla.errors import InputError
 
 
@@ -135,7 +135,12 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--episodes-per-task", type=int, default=1)
     parser.add_argument("--max-steps", type=int, default=300)
     parser.add_argument("--image-size", type=int, default=256, help="camera resolution (public datasets: 256)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=PROTOCOL_SEED,
+        help="scenes and noise; at the evaluation protocol's seed (7) lerobot-eval replays the recorded scenes",
+    )
     parser.add_argument("--keep-failures", action="store_true", help="also keep episodes the expert failed")
     parser.add_argument(
         "--noisy-repeats",

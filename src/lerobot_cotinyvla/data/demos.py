@@ -42,7 +42,7 @@ from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS
 from lerobot_cotinyvla.data.rule_teacher import plan_units
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS
-from lerobot_cotinyvla.envs.libero import suite_instructions
+from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, suite_instructions
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
 
 LIBERO_FPS = 20
@@ -101,7 +101,7 @@ def success_table(results: Sequence[EpisodeResult]) -> str:
 
 
 RECORDING_FILE = Path("meta/cotinyvla_recording.json")  # the arguments a recording was made with
-DEFAULT_SEED, DEFAULT_ACTION_NOISE = 0, 0.2
+DEFAULT_SEED, DEFAULT_ACTION_NOISE = PROTOCOL_SEED, 0.2
 
 
 def recording_arguments(
@@ -158,8 +158,9 @@ def record_demos(
 ) -> list[EpisodeResult]:
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
 
-    Episode ``e`` of a task starts from LIBERO's init state ``e`` (as lerobot-eval's episode ``e``
-    does) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
+    Episode ``e`` of a task starts from LIBERO's init state ``e`` in the scene lerobot-eval's protocol
+    env (`--env.type=cotinyvla_libero`) gives episode ``e`` at ``seed`` (the protocol's 7 by default:
+    `envs.libero.episode_seed`) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
     position actions carry correlated noise of standard deviation ``action_noise``. ``expert``: the
     LIBERO expert's settings (default `ExpertSettings()`). ``workers``: simulator processes (default one
     per core); the recording is the same whatever their number. They are spawned, so a script that

@@ -29,7 +29,7 @@ import torch
 from lerobot_cotinyvla.data.kitchen_expert import KitchenExpert
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert
 from lerobot_cotinyvla.envs.kitchen import KITCHEN_SUITE, KitchenTaskEnv
-from lerobot_cotinyvla.envs.libero import make_task_env, policy_observation
+from lerobot_cotinyvla.envs.libero import episode_seed, make_task_env, policy_observation
 
 THIRD_PERSON_KEY = "observation.images.image"
 WRIST_KEY = "observation.images.image2"
@@ -94,7 +94,8 @@ class EpisodeSimulator:
     def libero_episode(self, run: EpisodeRun) -> tuple[EpisodeResult, list[dict]]:
         env, env_preprocessor = self.env(run.suite, run.task_id)
         env.init_state_id = run.init_state
-        raw, _ = env.reset(seed=run.init_state)
+        # The scene lerobot-eval's protocol env gives episode ``init_state`` at this seed (`episode_seed`).
+        raw, _ = env.reset(seed=episode_seed(self.seed, run.suite, run.task_id, run.init_state))
         simulator = env._env.env  # robosuite env under LIBERO's wrapper: privileged object poses for the expert
         expert = PickPlaceExpert.for_env(simulator, self.settings)
         noise = np.random.default_rng([self.seed, run.task_id, run.init_state, run.repeat]) if run.repeat else None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,19 @@ def prepare_libero(assets: str | Path | None = None) -> None:
 
 
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+# The evaluation seed of the paper's protocol (`configs/env/*.yaml`), and of the recordings `cotinyvla demos` makes.
+PROTOCOL_SEED = 7
+
+
+def episode_seed(seed: int, suite: str, task_id: int, episode: int) -> int:
+    """The seed of episode ``episode`` of a task, from a run's seed (the protocol's evaluation seed is 7).
+
+    A LIBERO scene is its init state *and* its seed: the init state sets every joint, but the fixtures
+    without one (the cabinet, the stove, the caddy) are placed at reset by robosuite's placement sampler,
+    from the seed. The evaluation protocol and the recorder both seed episode k this way, so a checkpoint
+    evaluated on the init states it was trained on sees the scenes it was trained on.
+    """
+    return int(np.random.SeedSequence([seed, zlib.crc32(suite.encode()), task_id, episode]).generate_state(1)[0])
 
 
 def suite_instructions(suite_name: str) -> list[str]:

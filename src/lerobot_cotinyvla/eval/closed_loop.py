@@ -20,7 +20,7 @@ from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
 from lerobot_cotinyvla.data.demos import success_table
-from lerobot_cotinyvla.envs.libero import prepare_libero
+from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, prepare_libero
 from lerobot_cotinyvla.eval.episode_records import read_records
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.eval.report import RECORDS_FOLDER, build_report
@@ -70,7 +70,7 @@ def evaluate_checkpoint(
     episode_length: int,
     image_size: int,
     trained_init_states: int,
-    seed: int = 7,
+    seed: int = PROTOCOL_SEED,
 ) -> ClosedLoopResult:
     """``episodes_per_task`` episodes of each task from init states 0, 1, ...; the first
     ``trained_init_states`` of them are the ones the checkpoint was trained on. Writes ``out``'s

@@ -24,7 +24,6 @@ Everything else (observations, features, processors, task selection) is LeRobot'
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass
 from functools import cache, partial
 
@@ -34,16 +33,12 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.configs import LiberoEnv as LiberoEnvConfig
 from lerobot.envs.utils import freeze_after_episode_end
 
+from lerobot_cotinyvla.envs.libero import episode_seed
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome, EpisodeRecorder
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection
 
 ENV_TYPE = "cotinyvla_libero"
-
-
-def episode_seed(seed: int, suite: str, task_id: int, episode: int) -> int:
-    """The seed of episode ``episode`` of a task, from the run's evaluation seed (the paper's 7)."""
-    return int(np.random.SeedSequence([seed, zlib.crc32(suite.encode()), task_id, episode]).generate_state(1)[0])
 
 
 @EnvConfig.register_subclass(ENV_TYPE)
