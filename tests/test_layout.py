@@ -53,3 +53,23 @@ def test_every_subpackage_says_what_it_is_and_no_module_is_long():
         if (n := len(p.read_text().splitlines())) > 420
     }
     assert not long, f"modules over 420 lines: {long}"
+
+
+def string_constants(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)}
+
+
+def suite_lists(path: Path) -> int:
+    """How many list or tuple literals in a file name the LIBERO suites."""
+    suites = {"libero_spatial", "libero_object", "libero_goal", "libero_10"}
+    sequences = [n for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, (ast.List, ast.Tuple))]
+    return sum({getattr(e, "value", None) for e in n.elts} >= suites for n in sequences)
+
+
+def test_each_fact_of_the_libero_layout_is_written_in_one_place():
+    """The suite list and the camera keys come from `envs/libero.py` (the keys from LeRobot's LIBERO env)."""
+    camera_keys = {"observation.images.image", "observation.images.image2"}
+    modules = {str(p.relative_to(PACKAGE_ROOT)): p for p in PACKAGE_ROOT.rglob("*.py")}
+    assert not [name for name, path in modules.items() if string_constants(path) & camera_keys]
+    assert {name: n for name, path in modules.items() if (n := suite_lists(path))} == {"envs/libero.py": 1}

@@ -173,3 +173,29 @@ def test_lerobot_eval_records_each_episode_on_init_state_k_at_batch_sizes_1_and_
         with av.open(str(video)) as container:
             assert container.streams.video[0].average_rate == 20
             assert sum(1 for _ in container.decode(video=0)) == 10  # the first observation and one per step
+
+
+def test_closing_a_recording_runs_envs_stops_its_recorder_listening_for_chunks(tmp_path):
+    """Each evaluation's recorder listens for the policy's chunks in this process until the last of its envs is
+    closed: while one task's envs remain its chunks are recorded, and after the run no later evaluation feeds it."""
+    from lerobot.envs.utils import close_envs
+
+    from lerobot_cotinyvla.policy.inference import records
+
+    prepare_libero()
+    listening = len(records._chunk_listeners)
+    for run in range(2):
+        config = CoTinyVLALiberoEnv(
+            task="libero_spatial",
+            task_ids=[0, 1],
+            episode_length=2,
+            observation_height=64,
+            observation_width=64,
+            records_dir=str(tmp_path / f"records{run}"),
+        )
+        envs = config.create_envs(n_envs=1)
+        assert len(records._chunk_listeners) == listening + 1
+        envs["libero_spatial"][0].close()  # lerobot-eval closes each task's envs after its rollout: task 1 is next
+        assert len(records._chunk_listeners) == listening + 1
+        close_envs(envs)
+        assert len(records._chunk_listeners) == listening

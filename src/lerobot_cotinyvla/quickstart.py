@@ -48,13 +48,8 @@ CPU_PRESET = {
 }
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
-_LOSS_LINE = re.compile(r"step:(?P<step>\d+\S*) .*?loss:(?P<loss>[0-9.]+)")
-
-
-def parse_step(text: str) -> int:
-    """LeRobot prints steps as 5, 1K, 2M."""
-    scale = {"K": 1_000, "M": 1_000_000}.get(text[-1], 1)
-    return int(float(text.rstrip("KM")) * scale)
+_LOSS_LINE = re.compile(r"step:\S+ .*?loss:(?P<loss>[0-9.]+)")
+LOG_FREQ = 10  # lerobot-train logs every LOG_FREQ steps
 
 
 def train_command(
@@ -75,7 +70,7 @@ def train_command(
         f"--steps={steps}",
         f"--batch_size={batch_size}",
         f"--save_freq={steps}",
-        "--log_freq=10",
+        f"--log_freq={LOG_FREQ}",
         "--num_workers=1",  # decoding the frame history overlaps the training step
         "--wandb.enable=false",
         f"--output_dir={output}",
@@ -98,8 +93,8 @@ def run_training(command: list[str], log_path: Path) -> list[tuple[int, float]]:
         for line in process.stdout:
             log.write(line)
             match = _LOSS_LINE.search(line)
-            if match:
-                losses.append((parse_step(match["step"]), float(match["loss"])))
+            if match:  # LeRobot rounds the step it prints to thousands from 1000 on ("1K"): count the lines
+                losses.append(((len(losses) + 1) * LOG_FREQ, float(match["loss"])))
                 print(f"  step {losses[-1][0]:>5}  loss {losses[-1][1]:.4f}", flush=True)
         if process.wait() != 0:
             raise RuntimeError(f"lerobot-train failed (exit {process.returncode}); see {log_path}")

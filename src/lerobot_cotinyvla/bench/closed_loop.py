@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from lerobot_cotinyvla.bench.straightforward import StraightforwardLoop
+from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
 from lerobot_cotinyvla.policy.inference.records import STAGES
@@ -257,8 +258,8 @@ def bench_config(model: str, dtype: str, device: str, backbone: str, **overrides
         device=device,
         push_to_hub=False,
         input_features={
-            "observation.images.image": PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
-            "observation.images.image2": PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
+            THIRD_PERSON_KEY: PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
+            WRIST_KEY: PolicyFeature(FeatureType.VISUAL, (3, 224, 224)),
             "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
         },
         output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},

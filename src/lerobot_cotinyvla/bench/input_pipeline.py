@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
-CAMERAS = ("observation.images.image", "observation.images.image2")
+CAMERAS = (THIRD_PERSON_KEY, WRIST_KEY)
 # Dense bf16 throughput an H100 SXM sustains on a 0.9B model's matrix products (about 40% of its 989
 # TFLOP/s peak): the model-side reference when no GPU is at hand.
 H100_SUSTAINED_FLOPS = 0.4 * 989e12

@@ -32,12 +32,11 @@ from lerobot_cotinyvla.data.cot_columns import (
     labelled_chunk_starts,
     write_cot_columns,
 )
+from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.reasoning import gripper_gap_from_state, gripper_state_from_gap
 
 logger = logging.getLogger(__name__)
-
-THIRD_PERSON_KEY, WRIST_KEY = "observation.images.image", "observation.images.image2"
 
 
 @dataclass

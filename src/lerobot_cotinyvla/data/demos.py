@@ -31,8 +31,6 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_cotinyvla.data.expert_episodes import (
-    THIRD_PERSON_KEY,
-    WRIST_KEY,
     EpisodeResult,
     EpisodeRun,
     EpisodeSimulator,
@@ -42,7 +40,7 @@ from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS
 from lerobot_cotinyvla.data.rule_teacher import plan_units
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS
-from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, suite_instructions
+from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, THIRD_PERSON_KEY, WRIST_KEY, suite_instructions
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
 
 LIBERO_FPS = 20

@@ -29,10 +29,8 @@ import torch
 from lerobot_cotinyvla.data.kitchen_expert import KitchenExpert
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert
 from lerobot_cotinyvla.envs.kitchen import KITCHEN_SUITE, KitchenTaskEnv
-from lerobot_cotinyvla.envs.libero import episode_seed, make_task_env, policy_observation
+from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY, episode_seed, make_task_env, policy_observation
 
-THIRD_PERSON_KEY = "observation.images.image"
-WRIST_KEY = "observation.images.image2"
 # Per-step correlation of the noise added in noisy repeats: a drift over ~10 steps (0.5 s) that the
 # expert has to correct, rather than white noise that the controller averages away.
 NOISE_CORRELATION = 0.9

@@ -10,11 +10,14 @@ from __future__ import annotations
 import importlib.util
 import os
 import zlib
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 import torch
 import yaml
+from lerobot.envs.configs import LiberoEnv as LiberoEnvConfig
+from lerobot.utils.constants import LIBERO_KEY_PIXELS_AGENTVIEW, LIBERO_KEY_PIXELS_EYE_IN_HAND
 
 from lerobot_cotinyvla.errors import InputNotFoundError
 
@@ -54,6 +57,10 @@ def prepare_libero(assets: str | Path | None = None) -> None:
 
 
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+# The feature keys of LIBERO's two views, as LeRobot's LIBERO env names them (and its public datasets do).
+_LIBERO_FEATURES = next(f for f in fields(LiberoEnvConfig) if f.name == "features_map").default_factory()
+THIRD_PERSON_KEY = _LIBERO_FEATURES[LIBERO_KEY_PIXELS_AGENTVIEW]
+WRIST_KEY = _LIBERO_FEATURES[LIBERO_KEY_PIXELS_EYE_IN_HAND]
 # The evaluation seed of the paper's protocol (`configs/env/*.yaml`), and of the recordings `cotinyvla demos` makes.
 PROTOCOL_SEED = 7
 
@@ -81,7 +88,6 @@ def suite_instructions(suite_name: str) -> list[str]:
 def make_task_env(suite_name: str, task_id: int, image_size: int):
     """LeRobot's gym LIBERO env for one task (both cameras, 8-dim state), and its observation pipeline."""
     prepare_libero()
-    from lerobot.envs.configs import LiberoEnv as LiberoEnvConfig
     from lerobot.envs.libero import LiberoEnv
     from libero.libero import benchmark
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from lerobot.configs import PreTrainedConfig
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
+from lerobot.envs.utils import close_envs
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
@@ -93,17 +94,20 @@ def evaluate_checkpoint(
     policy = make_policy(policy_config, env_cfg=env_config).eval()
     preprocessor, postprocessor = make_pre_post_processors(policy_config, pretrained_path=str(checkpoint))
     env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_config, policy_config)
-    with torch.no_grad():
-        info = eval_policy_all(
-            envs,
-            policy,
-            env_preprocessor,
-            env_postprocessor,
-            preprocessor,
-            postprocessor,
-            n_episodes=episodes_per_task,
-            start_seed=seed,
-        )
+    try:
+        with torch.no_grad():
+            info = eval_policy_all(
+                envs,
+                policy,
+                env_preprocessor,
+                env_postprocessor,
+                preprocessor,
+                postprocessor,
+                n_episodes=episodes_per_task,
+                start_seed=seed,
+            )
+    finally:
+        close_envs(envs)
     (out / "eval_info.json").write_text(json.dumps(info, indent=2, default=str) + "\n")
     episodes = [
         ClosedLoopEpisode(

@@ -67,6 +67,7 @@ class EpisodeRecorder:
         self.fps = fps
         self.chunks: dict[int, list[ChunkRecord]] = defaultdict(list)
         self.stop_listening = listen_to_chunks(self.add_chunk)
+        self.open_envs = 0
 
     def start_episode(self, slot: int) -> None:
         self.chunks[slot] = []
@@ -98,8 +99,21 @@ class EpisodeRecorder:
             os.fsync(handle.fileno())
         return record
 
+    def attach(self) -> None:
+        """An env that records through this recorder opened (lerobot-eval closes each task's envs after them)."""
+        self.open_envs += 1
+
+    def detach(self) -> None:
+        """An env that recorded through this recorder closed; with the last one it stops listening for chunks."""
+        self.open_envs -= 1
+        if self.open_envs == 0:
+            self.close()
+
     def close(self) -> None:
-        self.stop_listening()
+        """Stop listening for the policy's chunks."""
+        if self.stop_listening is not None:
+            self.stop_listening()
+            self.stop_listening = None
 
 
 def episode_record(outcome: EpisodeOutcome, chunks: list[ChunkRecord], gripper_gaps: list[float]) -> dict:

@@ -141,6 +141,9 @@ def protocol_env_class() -> type[gym.Env]:
             self.slot, self.n_envs = self.episode_index, self._reset_stride
             self.metadata = {**self.metadata, "render_fps": self.control_freq}
             self.recorder = recorder
+            self.attached = recorder is not None
+            if recorder is not None:
+                recorder.attach()
             self.rollouts = 0
             self.episode: int | None = None
             self.seed_used: int | None = None
@@ -176,6 +179,12 @@ def protocol_env_class() -> type[gym.Env]:
                     self.recorder.finish_episode(self.slot, outcome, self.gripper_gaps, self.frames)
                     self.frames = None
             return observation, reward, terminated, truncated, info
+
+        def close(self):
+            super().close()
+            if self.recorder is not None and self.attached:
+                self.attached = False  # LeRobot closes a task's envs after its rollout and all of them at the end
+                self.recorder.detach()
 
         def reset_scene(self, seed: int | None) -> tuple[dict, dict]:
             """LeRobot's reset: the episode's init state, settled."""

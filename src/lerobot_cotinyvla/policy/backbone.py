@@ -98,6 +98,7 @@ def load_processor(name_or_path: str | Path) -> ProcessorMixin:
 
 
 def multimodal_token_ids(processor: ProcessorMixin) -> dict[str, int]:
+    """The ids of Qwen3.5's image and video tokens in a processor's tokenizer, as Qwen3_5Config takes them."""
     tokenizer = processor.tokenizer
     return {
         "image_token_id": tokenizer.convert_tokens_to_ids("<|image_pad|>"),

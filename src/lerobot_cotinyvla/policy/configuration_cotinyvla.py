@@ -8,6 +8,7 @@ from fractions import Fraction
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
+from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.inference.interventions import Intervention
 from lerobot_cotinyvla.policy.scheduler import DECAYS, WarmupRatioSchedulerConfig
@@ -127,8 +128,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
     attn_implementation: str = "short_query"
 
     # Observation stream.
-    third_person_camera: str = "observation.images.image"
-    wrist_camera: str = "observation.images.image2"
+    third_person_camera: str = THIRD_PERSON_KEY
+    wrist_camera: str = WRIST_KEY
     views: str = "both"
     frames_per_view: int = 8
     frame_stride: int = 1

@@ -19,6 +19,7 @@ from transformers.models.qwen3_5 import Qwen3_5Config, Qwen3_5ForConditionalGene
 from transformers.models.qwen3_vl import Qwen3VLProcessor, Qwen3VLVideoProcessor
 
 from lerobot_cotinyvla.errors import OutputExistsError
+from lerobot_cotinyvla.policy.backbone import multimodal_token_ids
 
 QWEN3_5_SPECIAL_TOKENS = (
     "<|endoftext|>",
@@ -190,10 +191,7 @@ def write_tiny_backbone(folder: str | Path, seed: int = 0, overwrite: bool = Fal
         text_config=dict(TINY_TEXT_CONFIG, vocab_size=len(tokenizer)),
         vision_config=TINY_VISION_CONFIG,
         tie_word_embeddings=True,
-        image_token_id=tokenizer.convert_tokens_to_ids("<|image_pad|>"),
-        video_token_id=tokenizer.convert_tokens_to_ids("<|video_pad|>"),
-        vision_start_token_id=tokenizer.convert_tokens_to_ids("<|vision_start|>"),
-        vision_end_token_id=tokenizer.convert_tokens_to_ids("<|vision_end|>"),
+        **multimodal_token_ids(processor),
     )
     torch.manual_seed(seed)
     model = Qwen3_5ForConditionalGeneration(config)
