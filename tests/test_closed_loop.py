@@ -6,10 +6,12 @@ same init state. A policy that replays nothing but what it observes solves it on
 image orientation, normalisation, chunk order and un-normalisation agree between training and
 evaluation.
 
-Slow, and not passing yet: measured on 2 cores (8.6 minutes), the 400 training steps reach an action L1
-of 0.039 and a reasoning CE of 0.15; in closed loop the gripper closes twice on the bowl's side and
-once on nothing, and the THINK stays at PLAN step 1 (docs/training.md, "The CPU preset"). It joins
-the default run once a preset passes it within CI's budget; the target is not lowered here.
+Slow, and not passing yet: measured on 2 cores with the earlier 8 + 8-frame preset (8.6 minutes), the
+400 training steps reach an action L1 of 0.039 and a reasoning CE of 0.15; in closed loop the gripper
+closes twice on the bowl's side and once on nothing, and the THINK stays at PLAN step 1. The current
+preset (1 + 1 frames, image augmentation) solves 1 of the quickstart's 4 episodes only with DART
+repeats and 2400 steps (docs/training.md, "The CPU preset"). It joins the default run once a preset
+passes it within CI's budget; the target is not lowered here.
 """
 
 import json

@@ -88,5 +88,8 @@ def test_the_tiny_cpu_config_is_the_quickstarts_preset():
 
     config = yaml.safe_load((CONFIGS / "policy" / "tiny_cpu.yaml").read_text())
     for name, value in CPU_PRESET.items():
-        assert config["policy"][name.removeprefix("policy.")] == value, name
+        entry = config
+        for key in name.split("."):
+            entry = entry[key]
+        assert str(entry).lower() == str(value).lower(), name  # the command line writes YAML's true as "true"
     assert config["batch_size"] == 8 and config["policy"]["image_size"] == 64

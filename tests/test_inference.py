@@ -6,7 +6,7 @@ from helpers import THIRD, WRIST, env_observation, raw_training_batch, training_
 from transformers.integrations.sdpa_attention import sdpa_attention_forward
 from transformers.models.qwen3_5.modeling_qwen3_5 import torch_recurrent_gated_delta_rule
 
-from lerobot_cotinyvla.data.paraphrase import is_executable
+from lerobot_cotinyvla.data.paraphrase import is_executable, paraphrases_for
 from lerobot_cotinyvla.policy.inference.episode_state import Stream
 from lerobot_cotinyvla.policy.kernels import hybrid_cache
 from lerobot_cotinyvla.policy.kernels.short_query_attention import short_query_attention
@@ -233,6 +233,26 @@ def test_the_default_paraphrase_keeps_the_objects(make_config, stats):
     policy, *_ = intervened(make_config, stats, "paraphrase")
     instruction = policy.engine.episodes[0].instruction
     assert instruction != TASK and is_executable(TASK, instruction)
+
+
+def test_the_held_out_paraphrase_is_in_no_training_row_and_keeps_the_objects(make_config, stats):
+    policy, *_ = intervened(make_config, stats, "held_out_paraphrase")
+    instruction = policy.engine.episodes[0].instruction
+    training = set(paraphrases_for(TASK, 42))  # what `cotinyvla annotate` writes by default
+    assert instruction not in training | {TASK} and is_executable(TASK, instruction)
+    assert instruction.endswith(TASK.removeprefix("pick up"))  # only the verb is changed
+
+
+@pytest.mark.parametrize("name", ["paraphrase", "held_out_paraphrase"])
+def test_instruction_interventions_draw_from_their_own_seed_not_the_training_swaps(make_config, stats, name):
+    def instruction(**seeds):
+        policy, pre = build(make_config, stats, use_think=False, test_time_intervention=name, **seeds)
+        run_steps(policy, pre, 1)
+        return policy.engine.episodes[0].instruction
+
+    default = instruction()
+    assert instruction(paraphrase_seed=7) == default
+    assert {instruction(intervention_seed=seed) for seed in range(1, 6)} - {default}
 
 
 @pytest.mark.parametrize(("name", "plan"), [("empty_plan", ""), ("given_plan", GIVEN_PLAN)])

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from lerobot_cotinyvla.data.held_out_language import HELD_OUT_VERBS, rewrite_instruction
 from lerobot_cotinyvla.data.paraphrase import VERBS, is_executable, libero_instructions, paraphrase_set, words
 from lerobot_cotinyvla.eval.perturbations import (
     CAMERA_SHIFT_M,
     CAMERA_TURN_DEG,
     CONTROL,
-    HELD_OUT_VERBS,
     JOINT_OFFSET_RAD,
     LIGHT_TURN_DEG,
     OBJECT_SHIFT_M,
@@ -26,7 +26,6 @@ from lerobot_cotinyvla.eval.perturbations import (
     parse_task_group,
     relight,
     retexture,
-    rewrite_instruction,
     shift_objects,
 )
 from lerobot_cotinyvla.eval.report_axes import AXES

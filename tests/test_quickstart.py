@@ -44,6 +44,8 @@ def test_quickstart_runs_end_to_end(tmp_path):
         "40",
         "--held-out-episodes",
         "1",
+        "--noisy-repeats",
+        "0",
         timeout=900,
     )
     assert (output / "loss_curve.png").stat().st_size > 1000

@@ -1,7 +1,7 @@
 # The quickstart's model and its CPU preset (quickstart.CPU_PRESET; docs/training.md, "The CPU preset"):
 # a tiny random Qwen3.5 (`cotinyvla tiny-backbone DIR`) trained from scratch on the CPU.
 #   OMP_NUM_THREADS=1 lerobot-train --config_path=configs/policy/tiny_cpu.yaml --policy.backbone=DIR \
-#     --dataset.repo_id=local/demos --dataset.root=... --steps=800
+#     --dataset.repo_id=local/demos --dataset.root=... --steps=2400
 policy:
   type: cotinyvla
   device: cpu
@@ -12,8 +12,12 @@ policy:
   optimizer_lr_backbone: 0.001
   optimizer_lr_heads: 0.003
   scheduler_decay: cosine
+  frames_per_view: 1
   max_plan_tokens: 192
   max_think_tokens: 120
+dataset:
+  image_transforms:
+    enable: true
 batch_size: 8
 num_workers: 1
 wandb:

@@ -201,12 +201,12 @@ def _add_commands(subcommands) -> None:
     parser.add_argument("--tasks", type=int, default=2, help="tasks 0..N-1 of the suite to record")
     parser.add_argument("--episodes-per-task", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
-    parser.add_argument("--steps", type=int, default=800, help="training steps")
+    parser.add_argument("--steps", type=int, default=2400, help="training steps")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument(
         "--eval-max-steps", type=int, default=250, help="step cap of each closed-loop episode (the recording's cap)"
     )
-    parser.add_argument("--noisy-repeats", type=int, default=0, help="DART episodes per init state (see demos)")
+    parser.add_argument("--noisy-repeats", type=int, default=2, help="DART episodes per init state (see demos)")
     parser.add_argument(
         "--held-out-episodes", type=int, default=0, help="also evaluate this many init states per task not recorded"
     )

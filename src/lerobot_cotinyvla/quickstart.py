@@ -45,6 +45,13 @@ CPU_PRESET = {
     # 256-wide heads on the 64-wide backbone: 64-wide ones left the action L1 half again as high.
     "policy.proprio_hidden_dim": 256,
     "policy.action_head_hidden_dim": 256,
+    # The newest frame pair only (the paper's 1-frame ablation): a step costs 0.26 s against 0.50-0.66 s with
+    # 8 + 8 frames, and a sample decodes 2 frames instead of 16.
+    "policy.frames_per_view": 1,
+    # LeRobot's own image augmentation (colour, sharpness, +-5% shifts, +-5 degree turns): without it the
+    # policy memorises the training frames pixel by pixel, and a frame 0.5 cm off the recorded path
+    # already turns its chunk into another phase's.
+    "dataset.image_transforms.enable": "true",
 }
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
@@ -128,7 +135,7 @@ def quickstart(
     batch_size: int,
     eval_max_steps: int,
     suite: str = "libero_spatial",
-    noisy_repeats: int = 0,
+    noisy_repeats: int = 2,
     held_out_episodes: int = 0,
     model_image_size: int = 64,
 ) -> Path:

@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_cotinyvla.data.paraphrase import leading_verb
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.report_axes import AXES, STOCK
 
@@ -45,20 +44,6 @@ JOINT_OFFSET_RAD = 0.03
 LIGHT_TURN_DEG, LIGHT_GAIN, LIGHT_TINT = 8.0, 0.12, 0.05
 BLUR_SIGMA_PX, NOISE_SIGMA = 0.3, 3.0
 OBJECT_SHIFT_M = 0.01
-
-# Verbs the training paraphrases never use (`paraphrase.VERBS` holds theirs), per leading verb of LIBERO's tasks.
-HELD_OUT_VERBS = {
-    "pick up": ("collect", "snatch", "scoop up"),
-    "put": ("deposit", "stow", "plant"),
-    "open": ("swing open", "pry open", "crack open"),
-    "turn on": ("start", "fire up", "light up"),
-    "push": ("press", "shift", "budge"),
-}
-# Added in this order as the level grows: a manner clause, filler words, a preamble, a second clause.
-MANNER_CLAUSES = ("carefully", "slowly", "when you are ready", "as gently as you can")
-FILLERS = ("okay so", "alright", "now then", "um")
-PREAMBLES = ("There are a few things on the table.", "Look at the scene in front of you.", "Here is your next job.")
-SECOND_CLAUSES = ("without knocking anything over", "and keep the gripper steady", "and do not rush")
 
 
 @dataclass(frozen=True)
@@ -107,33 +92,6 @@ def parse_cells(axis: str, level: str) -> list[Cell]:
 def episode_generator(seed: int | None, axis: str) -> np.random.Generator:
     """The draws of one episode's perturbation: from the episode's seed and the axis, not the level (see above)."""
     return np.random.default_rng(np.random.SeedSequence([seed or 0, zlib.crc32(axis.encode())]))
-
-
-# Language.
-
-
-def rewrite_instruction(instruction: str, level: int, rng: np.random.Generator) -> str:
-    """A held-out rewrite of a LIBERO instruction; its objects, relations and goal are untouched."""
-    if level == 0:
-        return instruction
-    verb = leading_verb(instruction)
-    text = f"{_choice(HELD_OUT_VERBS[verb], rng)}{instruction[len(verb) :]}"
-    manner, filler, preamble, second = (
-        _choice(options, rng) for options in (MANNER_CLAUSES, FILLERS, PREAMBLES, SECOND_CLAUSES)
-    )
-    if level >= 2:
-        text = f"{text} {manner}"
-    if level >= 3:
-        text = f"{filler}, {text}"
-    if level >= 4:
-        text = f"{preamble} {text[0].upper()}{text[1:]}"
-    if level >= 5:
-        text = f"{text} {second}"
-    return text
-
-
-def _choice(options: tuple[str, ...], rng: np.random.Generator) -> str:
-    return options[int(rng.integers(len(options)))]
 
 
 # Initial state: the flattened MuJoCo state LIBERO's init states hold, (time, qpos, qvel).

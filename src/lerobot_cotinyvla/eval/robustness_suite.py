@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 from lerobot.envs.configs import EnvConfig
 
+from lerobot_cotinyvla.data.held_out_language import rewrite_instruction
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome
 from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv, protocol_env_class
@@ -43,7 +44,6 @@ from lerobot_cotinyvla.eval.perturbations import (
     parse_cells,
     relight,
     retexture,
-    rewrite_instruction,
     shift_objects,
 )
 

@@ -98,7 +98,10 @@ class CoTinyVLAConfig(PreTrainedConfig):
             one-token pass; the first chunk pays the compilation. Off by default.
         test_time_intervention / intervention_text: the paper's test-time interventions
             (`interventions.INTERVENTIONS`: empty_plan, given_plan, no_reasoning, repeat_last_frame,
-            reverse_history, occlude_third, occlude_wrist, paraphrase, politeness).
+            reverse_history, occlude_third, occlude_wrist, paraphrase, held_out_paraphrase, politeness).
+        intervention_seed: seeds the instruction interventions, apart from the training swap's
+            paraphrase_seed: `paraphrase` takes paraphrase #0 of the set `cotinyvla annotate --seed`
+            generates (42, its default, is the training set), `held_out_paraphrase` draws its rewrite.
         action_loss_weight / reasoning_loss_weight: alpha and beta of the paper's loss.
         prompt_opens_user_turn: open the stream with Qwen's `<|im_start|>user` turn marker and never
             close it, as version 0.1 did. The stream is not a chat, so it now has no marker; a
@@ -160,6 +163,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     static_cache_tokens: int = 2048
     test_time_intervention: str = "none"
     intervention_text: str | None = None
+    intervention_seed: int = 42
 
     # Instruction augmentation (training only).
     paraphrase_prob: float = 0.8

@@ -41,7 +41,7 @@ class ClosedLoopEngine:
         self.model = model
         self.config = config
         self.intervention = Intervention(
-            config.test_time_intervention, config.intervention_text, config.paraphrase_seed
+            config.test_time_intervention, config.intervention_text, config.intervention_seed
         )
         self.use_plan = config.use_plan and not self.intervention.removes_reasoning
         self.use_think = config.use_think and not self.intervention.removes_reasoning

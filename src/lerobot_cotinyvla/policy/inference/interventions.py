@@ -6,10 +6,13 @@ intervention takes a text) on the lerobot-eval command line; "none" runs the pol
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
+from lerobot_cotinyvla.data.held_out_language import rewrite_instruction
 from lerobot_cotinyvla.data.paraphrase import paraphrases_for
 from lerobot_cotinyvla.errors import InputError
 
@@ -23,6 +26,7 @@ INTERVENTIONS = {
     "occlude_third": "black third-person frames",
     "occlude_wrist": "black wrist frames",
     "paraphrase": "instruction replaced by intervention_text, or by the first controlled paraphrase",
+    "held_out_paraphrase": "instruction replaced by a rewrite no training paraphrase contains (a held-out verb)",
     "politeness": "instruction prefixed by a politeness marker (intervention_text, default 'please')",
 }
 DEFAULT_POLITENESS_MARKER = "please"
@@ -37,9 +41,11 @@ def stack_frames(frames: list[Frame]) -> tuple[torch.Tensor, torch.Tensor]:
 
 @dataclass(frozen=True)
 class Intervention:
+    """``seed``: the seed of the instruction interventions' draws (`CoTinyVLAConfig.intervention_seed`)."""
+
     name: str = "none"
     text: str | None = None
-    paraphrase_seed: int = 42
+    seed: int = 42
 
     def __post_init__(self) -> None:
         if self.name not in INTERVENTIONS:
@@ -69,16 +75,31 @@ class Intervention:
     def instruction(self, instruction: str) -> str:
         if self.name == "politeness":
             return f"{self.text or DEFAULT_POLITENESS_MARKER} {instruction}"
+        if self.name == "held_out_paraphrase":
+            return self.held_out_rewrite(instruction)
         if self.name != "paraphrase":
             return instruction
         if self.text:
             return self.text
         try:
-            return paraphrases_for(instruction, self.paraphrase_seed)[0]
+            return paraphrases_for(instruction, self.seed)[0]
         except (RuntimeError, ValueError) as e:
             raise InputError(
                 f"test_time_intervention=paraphrase: the controlled lexicon has no paraphrase of {instruction!r}; "
                 "give one with --policy.intervention_text"
+            ) from e
+
+    def held_out_rewrite(self, instruction: str) -> str:
+        """Level 1 of the offline suite's language axis: the leading verb swapped for one no training
+        paraphrase uses, drawn from the seed and the instruction (the same rewrite in every episode)."""
+        try:
+            return rewrite_instruction(
+                instruction, 1, np.random.default_rng([self.seed, zlib.crc32(instruction.encode())])
+            )
+        except KeyError as e:
+            raise InputError(
+                f"test_time_intervention=held_out_paraphrase: no held-out verb for the instruction {instruction!r} "
+                "(data/held_out_language.py covers LIBERO's leading verbs)"
             ) from e
 
     def history(self, frames: list[Frame]) -> list[Frame]:
