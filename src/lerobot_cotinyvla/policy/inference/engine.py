@@ -29,7 +29,7 @@ from lerobot_cotinyvla.policy.inference.episode_state import EpisodeState, Pendi
 from lerobot_cotinyvla.policy.inference.generation_graphs import GenerationGraphs
 from lerobot_cotinyvla.policy.inference.interventions import Frame, Intervention, stack_frames
 from lerobot_cotinyvla.policy.inference.records import STAGES, ChunkRecord, StageTimer, publish_chunk
-from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES
+from lerobot_cotinyvla.policy.processor_cotinyvla import IMAGE_GRID_THW, PIXEL_VALUES, qwen_vision_patches
 from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel, StreamInputs
 from lerobot_cotinyvla.reasoning import ReasoningFormatError, parse_plan, parse_think
 
@@ -103,11 +103,9 @@ class ClosedLoopEngine:
         return patches, frame[1]
 
     def black_patches(self, frame: Frame) -> torch.Tensor:
-        if self._black_patches is None:
+        if self._black_patches is None:  # the patches of a black frame, by the processor step's own path
             size = self.config.image_size
-            black = self.model.processor.image_processor(
-                images=[torch.zeros(3, size, size)], do_resize=False, do_rescale=False, return_tensors="pt"
-            )["pixel_values"]
+            black, _ = qwen_vision_patches(torch.zeros(1, 3, size, size), self.model.processor.image_processor)
             self._black_patches = black.reshape(frame[0].shape[1:])
         return self._black_patches
 
