@@ -83,6 +83,7 @@ def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path)
     output = tmp_path / "object"
     options = ["--suite", "libero_object", "--tasks", "2", "--episodes-per-task", "3", "--held-out-episodes", "1"]
     options += ["--max-steps", "250", "--steps", "400", "--batch-size", "4", "--eval-max-steps", "250"]
+    options += ["--noisy-repeats", "0"]  # the run measured in docs/training.md
     result = run_quickstart(output, *options, timeout=3600)
     report = (output / "eval" / "closed_loop.md").read_text()
     training, held_out = report.split("Episodes from held-out init states:")
