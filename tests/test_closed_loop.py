@@ -8,10 +8,11 @@ evaluation.
 
 Slow, and not passing yet: measured on 2 cores with the earlier 8 + 8-frame preset (8.6 minutes), the
 400 training steps reach an action L1 of 0.039 and a reasoning CE of 0.15; in closed loop the gripper
-closes twice on the bowl's side and once on nothing, and the THINK stays at PLAN step 1. The current
-preset (1 + 1 frames, image augmentation) solves 1 of the quickstart's 4 episodes only with DART
-repeats and 2400 steps (docs/training.md, "The CPU preset"). It joins the default run once a preset
-passes it within CI's budget; the target is not lowered here.
+closes twice on the bowl's side and once on nothing, and the THINK stays at PLAN step 1. With the
+current preset (1 + 1 frames, image augmentation) it takes 4.1 minutes and fails too: at step 296 the
+fingers are closed on nothing (a 0.1 cm gap) and the THINK holds PLAN step 3, the lift
+(docs/training.md, "The CPU preset"). It joins the default run once a preset passes it within CI's
+budget; the target is not lowered here.
 """
 
 import json
