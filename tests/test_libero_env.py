@@ -12,6 +12,7 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
+import yaml
 
 from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, episode_seed, make_task_env, policy_observation, prepare_libero
 from lerobot_cotinyvla.eval.episode_records import read_records
@@ -199,3 +200,34 @@ def test_closing_a_recording_runs_envs_stops_its_recorder_listening_for_chunks(t
         assert len(records._chunk_listeners) == listening + 1
         close_envs(envs)
         assert len(records._chunk_listeners) == listening
+
+
+def test_processes_starting_side_by_side_each_find_the_assets_and_the_config(tmp_path, monkeypatch):
+    """Two evaluations started at once (two lerobot-eval runs, a training's evaluation beside a recording)
+    both set LIBERO up: neither may fail on the link or the config the other is writing."""
+    import threading
+
+    from lerobot_cotinyvla.envs import libero
+
+    link = tmp_path / "cache" / "assets"
+    monkeypatch.setattr(libero, "LIBERO_CACHE_ASSETS", link)
+    monkeypatch.setenv("LIBERO_CONFIG_PATH", str(tmp_path / "config"))
+    assets = Path(os.environ[libero.LIBERO_ASSETS_ENV]).resolve()
+    barrier, errors = threading.Barrier(8), []
+
+    def start() -> None:
+        barrier.wait()
+        try:
+            libero.prepare_libero(assets)
+        except OSError as error:
+            errors.append(error)
+
+    threads = [threading.Thread(target=start) for _ in range(8)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == []
+    assert link.resolve() == assets
+    assert yaml.safe_load((tmp_path / "config" / "config.yaml").read_text())["assets"] == str(link)
+    assert sorted(p.name for p in link.parent.iterdir()) == ["assets"]  # no stray temporary link left behind

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import uuid
 import zlib
 from dataclasses import fields
 from pathlib import Path
@@ -35,15 +36,19 @@ def prepare_libero(assets: str | Path | None = None) -> None:
         if not (assets / "stable_scanned_objects").is_dir():
             raise InputNotFoundError(f"{assets}: not a LIBERO asset folder (no stable_scanned_objects/)")
         LIBERO_CACHE_ASSETS.parent.mkdir(parents=True, exist_ok=True)
-        if LIBERO_CACHE_ASSETS.is_symlink() or not LIBERO_CACHE_ASSETS.exists():
-            LIBERO_CACHE_ASSETS.unlink(missing_ok=True)
-            LIBERO_CACHE_ASSETS.symlink_to(assets, target_is_directory=True)
+        linked = LIBERO_CACHE_ASSETS.is_symlink()
+        if (linked and LIBERO_CACHE_ASSETS.resolve() != assets) or not (linked or LIBERO_CACHE_ASSETS.exists()):
+            link = LIBERO_CACHE_ASSETS.with_name(f".assets-{uuid.uuid4().hex}")
+            link.unlink(missing_ok=True)
+            link.symlink_to(assets, target_is_directory=True)
+            link.replace(LIBERO_CACHE_ASSETS)  # atomic: a process reading the assets beside this one never misses them
     config_dir = Path(os.environ.get("LIBERO_CONFIG_PATH", "~/.libero")).expanduser()
     config_file = config_dir / "config.yaml"
     if not config_file.exists():
         package = Path(importlib.util.find_spec("libero").submodule_search_locations[0]) / "libero"
         config_dir.mkdir(parents=True, exist_ok=True)
-        config_file.write_text(
+        partial = config_dir / f".config-{uuid.uuid4().hex}.yaml"
+        partial.write_text(
             yaml.safe_dump(
                 {
                     "benchmark_root": str(package),
@@ -54,6 +59,7 @@ def prepare_libero(assets: str | Path | None = None) -> None:
                 }
             )
         )
+        partial.replace(config_file)  # another process starting beside this one reads a whole file or none
 
 
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")

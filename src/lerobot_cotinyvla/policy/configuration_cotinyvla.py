@@ -55,6 +55,15 @@ class CoTinyVLAConfig(PreTrainedConfig):
             then env_fps / dataset_fps control steps (a whole number): frame_stride must span whole
             rows, and each executed row's action is held for that many steps, so a chunk of
             chunk_size rows lasts as long in execution as in the recording.
+        state_std_floor: the least standard deviation `observation.state` is normalised by, in the state's
+            own units (0, default: the dataset's own). A state entry the demonstrations barely move (a
+            scripted expert's end-effector orientation: 0.003-0.03 rad) is controller jitter; divided by
+            its own spread it becomes the policy's largest input, and a few hundredths of a radian
+            more drift in closed loop than in the recording read as another phase (docs/training.md).
+        state_noise_std: training only: Gaussian noise added to `observation.state`, one standard
+            deviation per state entry in the state's own units (None, default: none). What the
+            demonstrations hold still but closed loop does not (a scripted expert's orientation) is
+            then no cue a policy can memorise its phases by.
         dtype: the compute dtype. Training keeps float32 master weights and computes in dtype under
             autocast (lerobot-train's Accelerate mixed precision follows it); inference (lerobot-eval)
             stores the weights in dtype.
@@ -141,6 +150,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
     image_size: int = 224
     state_dim: int | None = None
     action_dim: int | None = None
+    state_std_floor: float = 0.0
+    state_noise_std: list[float] | None = None
 
     # Heads.
     proprio_hidden_dim: int = 1024
@@ -205,6 +216,12 @@ class CoTinyVLAConfig(PreTrainedConfig):
                     f"normalization_mapping['{feature_type}']: CoTinyVLA supports only {supported.value} ({why}), "
                     f"got {mode.value if isinstance(mode, NormalizationMode) else mode!r}"
                 )
+        if self.state_std_floor < 0:
+            raise InputError(
+                f"state_std_floor: expected a standard deviation of at least 0, got {self.state_std_floor}"
+            )
+        if self.state_noise_std is not None and any(std < 0 for std in self.state_noise_std):
+            raise InputError(f"state_noise_std: expected standard deviations of at least 0, got {self.state_noise_std}")
         if self.frames_per_view < 1:
             raise InputError(f"frames_per_view: expected at least 1, got {self.frames_per_view}")
         if self.n_action_steps > self.chunk_size:
@@ -336,3 +353,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
                     f"{name}: expected shape ({size},) (--policy.{field_name}={size}), got {tuple(feature.shape)}; "
                     f"leave {field_name} unset to take the dataset's"
                 )
+        if self.state_noise_std is not None and len(self.state_noise_std) != self.state_dim:
+            raise InputError(
+                f"state_noise_std: expected one standard deviation per state entry ({self.state_dim}), "
+                f"got {len(self.state_noise_std)}"
+            )

@@ -24,6 +24,7 @@ from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.hub import push_checkpoint
 from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
 from lerobot_cotinyvla.policy.inference.records import summarize_chunks
+from lerobot_cotinyvla.policy.processor_cotinyvla import with_state_std_floor
 from lerobot_cotinyvla.policy.training_stream import TrainingStreamBuilder
 from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
 
@@ -74,7 +75,9 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
                 label_index = CoTLabelIndex.from_dataset(dataset_meta.root)
             check_paraphrases_exist(config, dataset_meta, label_index)
         self.model = CoTinyVLAModel(config, backbone_dir, master_weights=dataset_meta is not None)
-        self.training_streams = TrainingStreamBuilder(self.model.layout, config, label_index)
+        self.training_streams = TrainingStreamBuilder(
+            self.model.layout, config, label_index, normalised_state_noise(config, dataset_meta)
+        )
         self.engine = ClosedLoopEngine(self.model, config)
 
     def get_optim_params(self) -> list[dict]:
@@ -242,6 +245,14 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
         if step_file.is_file():
             policy.training_streams.step = int(json.loads(step_file.read_text())["step"])
         return policy
+
+
+def normalised_state_noise(config: CoTinyVLAConfig, dataset_meta) -> Tensor | None:
+    """`state_noise_std` in the normalised units the model sees (the state's std, at least `state_std_floor`)."""
+    if config.state_noise_std is None or dataset_meta is None:
+        return None
+    stats = with_state_std_floor(dataset_meta.stats, config.state_std_floor)[OBS_STATE]
+    return torch.tensor(config.state_noise_std, dtype=torch.float32) / torch.as_tensor(stats["std"]).float()
 
 
 def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:

@@ -233,6 +233,18 @@ class VisionPatchesStep(ProcessorStep):
         return features
 
 
+def with_state_std_floor(
+    dataset_stats: dict[str, dict[str, Any]] | None, floor: float
+) -> dict[str, dict[str, Any]] | None:
+    """The statistics with `observation.state`'s std raised to at least ``floor`` (saved with the
+    normaliser, so a checkpoint's evaluation divides by what its training did)."""
+    if not floor or dataset_stats is None or OBS_STATE not in dataset_stats:
+        return dataset_stats
+    state = dict(dataset_stats[OBS_STATE])
+    state["std"] = torch.as_tensor(state["std"], dtype=torch.float32).clamp(min=floor)
+    return {**dataset_stats, OBS_STATE: state}
+
+
 def make_cotinyvla_pre_post_processors(
     config: CoTinyVLAConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -247,7 +259,8 @@ def make_cotinyvla_pre_post_processors(
     2. Add a batch dimension to unbatched env observations.
     3. Check the instruction (`task`).
     4. Check cameras and state; give every view a (B, T, C, H, W) frame history.
-    5. Normalise state (mean/std) and actions (min/max) with the dataset statistics.
+    5. Normalise state (mean/std, the std at least `state_std_floor`) and actions (min/max) with the
+       dataset statistics.
     6. Move everything to the policy's device.
     7. Resize frames to `image_size` (224).
     8. Turn the frames into Qwen3.5 vision patches.
@@ -265,7 +278,7 @@ def make_cotinyvla_pre_post_processors(
     Post-processing: unnormalise the actions, move them to the CPU.
     """
     config.resolve_feature_sizes()
-    steps = make_default_policy_processor_steps(config, dataset_stats)
+    steps = make_default_policy_processor_steps(config, with_state_std_floor(dataset_stats, config.state_std_floor))
     input_steps = [
         steps.rename_observations,
         steps.add_batch_dim,

@@ -30,10 +30,18 @@ from lerobot_cotinyvla.reasoning import parse_plan, parse_think
 
 
 class TrainingStreamBuilder:
-    def __init__(self, layout: PromptLayout, config: CoTinyVLAConfig, label_index: CoTLabelIndex | None):
+    def __init__(
+        self,
+        layout: PromptLayout,
+        config: CoTinyVLAConfig,
+        label_index: CoTLabelIndex | None,
+        state_noise: torch.Tensor | None = None,
+    ):
+        """``state_noise``: per state entry, the std (normalised units) of the noise added to each sample's state."""
         self.layout = layout
         self.config = config
         self.label_index = label_index
+        self.state_noise = state_noise
         self.step = 0  # optimizer steps taken (CoTinyVLAPolicy.update), restored on resume
         # The frame segment (markers and image placeholders) is the same for every sample.
         self.frame_segment = layout.frame_segment(config.frames_per_view, config.view_names)
@@ -94,11 +102,14 @@ class TrainingStreamBuilder:
             targets.append(torch.tensor(stream.targets, device=device))
         pad_id = self.layout.tokenizer.pad_token_id
         state = batch["observation.state"]
+        state = state[:, -1] if state.dim() == 3 else state
+        if self.state_noise is not None:  # torch's generator: lerobot-train seeds it and saves it with a checkpoint
+            state = state + torch.randn_like(state) * self.state_noise.to(state.device, state.dtype)
         inputs = StreamInputs(
             input_ids=pad_sequence(streams, batch_first=True, padding_value=pad_id),
             attention_mask=pad_sequence([torch.ones_like(s) for s in streams], batch_first=True, padding_value=0),
             pixel_values=batch[PIXEL_VALUES].flatten(0, 2),
             image_grid_thw=batch[IMAGE_GRID_THW].flatten(0, 1),
-            state=state[:, -1] if state.dim() == 3 else state,
+            state=state,
         )
         return inputs, pad_sequence(targets, batch_first=True, padding_value=False)
