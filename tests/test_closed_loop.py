@@ -11,8 +11,10 @@ Slow, and not passing yet: measured on 2 cores with the earlier 8 + 8-frame pres
 closes twice on the bowl's side and once on nothing, and the THINK stays at PLAN step 1. With the
 current preset (1 + 1 frames, image augmentation) it takes 4.1 minutes and fails too: at step 296 the
 fingers are closed on nothing (a 0.1 cm gap) and the THINK holds PLAN step 3, the lift
-(docs/training.md, "The CPU preset"). It joins the default run once a preset passes it within CI's
-budget; the target is not lowered here.
+(docs/training.md, "The CPU preset"). With the state floor and noise of the preset (the orientation
+cue removed) it took 6.5 minutes beside another training and failed again the same way: at step 296
+the fingers are closed on nothing (a 0.1 cm gap) and the THINK holds PLAN step 3, the lift. It joins
+the default run once a preset passes it within CI's budget; the target is not lowered here.
 """
 
 import json

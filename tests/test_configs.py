@@ -91,5 +91,5 @@ def test_the_tiny_cpu_config_is_the_quickstarts_preset():
         entry = config
         for key in name.split("."):
             entry = entry[key]
-        assert str(entry).lower() == str(value).lower(), name  # the command line writes YAML's true as "true"
+        assert entry == yaml.safe_load(str(value)), name  # the command line's text, read as YAML reads it
     assert config["batch_size"] == 8 and config["policy"]["image_size"] == 64

@@ -52,6 +52,12 @@ CPU_PRESET = {
     # policy memorises the training frames pixel by pixel, and a frame 0.5 cm off the recorded path
     # already turns its chunk into another phase's.
     "dataset.image_transforms.enable": "true",
+    # The scripted expert never turns the hand: its orientation is controller jitter (0.003-0.03 rad over the
+    # recording), and the closed loop drifts a few hundredths of a radian past it. Normalised by its own
+    # spread that drift was the policy's largest input, and turned its THINK from the reach to the carry
+    # with the fingers open. Divided by at least 0.05 and noised by 0.05 rad in training, it is no cue.
+    "policy.state_std_floor": 0.05,
+    "policy.state_noise_std": "[0.005,0.005,0.005,0.05,0.05,0.05,0.002,0.002]",
 }
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)

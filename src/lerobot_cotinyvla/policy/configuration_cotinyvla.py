@@ -60,6 +60,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
             scripted expert's end-effector orientation: 0.003-0.03 rad) is controller jitter; divided by
             its own spread it becomes the policy's largest input, and a few hundredths of a radian
             more drift in closed loop than in the recording read as another phase (docs/training.md).
+            The floored std is saved with the checkpoint's normaliser; fine-tuning with
+            `lerobot-train --policy.path=...` replaces it with the new dataset's plain statistics
+            (LeRobot's normaliser override), `--resume` keeps it.
         state_noise_std: training only: Gaussian noise added to `observation.state`, one standard
             deviation per state entry in the state's own units (None, default: none). What the
             demonstrations hold still but closed loop does not (a scripted expert's orientation) is
