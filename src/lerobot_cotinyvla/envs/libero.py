@@ -39,7 +39,6 @@ def prepare_libero(assets: str | Path | None = None) -> None:
         linked = LIBERO_CACHE_ASSETS.is_symlink()
         if (linked and LIBERO_CACHE_ASSETS.resolve() != assets) or not (linked or LIBERO_CACHE_ASSETS.exists()):
             link = LIBERO_CACHE_ASSETS.with_name(f".assets-{uuid.uuid4().hex}")
-            link.unlink(missing_ok=True)
             link.symlink_to(assets, target_is_directory=True)
             link.replace(LIBERO_CACHE_ASSETS)  # atomic: a process reading the assets beside this one never misses them
     config_dir = Path(os.environ.get("LIBERO_CONFIG_PATH", "~/.libero")).expanduser()
