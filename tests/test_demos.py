@@ -35,7 +35,9 @@ def test_noisy_repeat_starts_from_its_init_state_and_is_pushed_off_the_clean_pat
     np.testing.assert_allclose(noisy[0], clean[0], atol=1e-6)  # same init state, not the next one
     assert np.abs(noisy[-1, :3] - clean[-1, :3]).max() > 0.005  # metres: the noise moved the arm
     # The recording keeps its arguments: the same ones match, another episode count is named with both values.
-    asked = recording_arguments([("libero_spatial", 0)], 1, 30, 32, DEFAULT_SEED, True, 1, 0.3, ExpertSettings())
+    asked = recording_arguments(
+        [("libero_spatial", 0)], 1, 30, 32, DEFAULT_SEED, True, 1, 0.3, expert=ExpertSettings(), fast_render=False
+    )
     check_recording_matches(tmp_path / "demos", asked)
     with pytest.raises(ValueError, match=r"episodes_per_task: recorded 1, asked 2\); remove it or choose a new folder"):
         check_recording_matches(tmp_path / "demos", {**asked, "episodes_per_task": 2})
@@ -43,7 +45,9 @@ def test_noisy_repeat_starts_from_its_init_state_and_is_pushed_off_the_clean_pat
 
 def test_a_folder_without_recorded_arguments_is_not_taken_for_a_matching_recording(tmp_path):
     (tmp_path / "old" / "meta").mkdir(parents=True)
-    asked = recording_arguments([("libero_spatial", 0)], 1, 30, 32, 0, False, 0, 0.2, ExpertSettings())
+    asked = recording_arguments(
+        [("libero_spatial", 0)], 1, 30, 32, 0, False, 0, 0.2, expert=ExpertSettings(), fast_render=False
+    )
     with pytest.raises(ValueError, match=r"no meta/cotinyvla_recording.json"):
         check_recording_matches(tmp_path / "old", asked)
 

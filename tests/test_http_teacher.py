@@ -77,6 +77,17 @@ def test_retries_are_bounded(server):
         VisionLanguageTeacher(endpoint(url, max_retries=2)).plan("put the bowl", FRAME)
 
 
+def test_a_local_teacher_is_reached_in_hugging_face_offline_mode(server, monkeypatch):
+    """Offline clusters set HF_HUB_OFFLINE=1 and serve the teacher with vLLM on localhost; huggingface_hub's
+    session (InferenceClient, http_backoff) refuses every request in that mode, this client does not."""
+    import huggingface_hub.constants
+
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
+    teacher, url = server(faults={1: "http500"})
+    assert len(VisionLanguageTeacher(endpoint(url)).plan("put the bowl on the plate", FRAME)) == 3
+    assert teacher.requests == 2
+
+
 def test_api_key_comes_from_the_environment(server, monkeypatch, caplog):
     teacher, url = server(faults={1: "http500"})
     monkeypatch.setenv("TEACHER_KEY_FOR_TEST", "sk-secret-value")

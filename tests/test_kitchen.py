@@ -18,16 +18,17 @@ from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 
 from lerobot_cotinyvla.data.demos import expert_task_ids, record_demos
 from lerobot_cotinyvla.data.kitchen_expert import KitchenExpert
-from lerobot_cotinyvla.envs.kitchen import KITCHEN_TASKS, CoTinyVLAKitchenEnv, KitchenTaskEnv
+from lerobot_cotinyvla.envs.kitchen import KITCHEN_TASKS, CoTinyVLAKitchenEnv, KitchenTaskEnv, make_kitchen_env
 from lerobot_cotinyvla.reasoning import GripperState, gripper_gap_from_state, gripper_state_from_gap
 
 MICROWAVE, LIGHT_SWITCH = 0, 1
 SIZE = 48
 
 
-def run_expert(env: KitchenTaskEnv) -> tuple[bool, int, list[dict]]:
+def run_expert(env) -> tuple[bool, int, list[dict]]:
     observation, _ = env.reset(seed=0)
-    expert = KitchenExpert(env.model, env.data, env.task)
+    kitchen = env.unwrapped
+    expert = KitchenExpert(kitchen.model, kitchen.data, kitchen.task)
     observations = [observation]
     while True:
         observation, reward, terminated, truncated, info = env.step(expert.act())
@@ -38,11 +39,11 @@ def run_expert(env: KitchenTaskEnv) -> tuple[bool, int, list[dict]]:
 
 @pytest.mark.parametrize("task_id", [MICROWAVE, LIGHT_SWITCH])
 def test_the_expert_completes_its_sub_task_and_only_then_does_the_episode_succeed(task_id):
-    env = KitchenTaskEnv(task_id, image_size=SIZE, episode_length=250)
+    env = make_kitchen_env(task_id, image_size=SIZE, episode_length=250)
     try:
         success, steps, observations = run_expert(env)
         name = KITCHEN_TASKS[task_id][0]
-        qpos = env.data.qpos
+        qpos = env.unwrapped.data.qpos
         assert success and steps < 200, f"{name}: success={success} after {steps} steps"
         # Gymnasium-Robotics' own completion test, on the joints of this sub-task.
         assert np.linalg.norm(qpos[OBS_ELEMENT_INDICES[name]] - OBS_ELEMENT_GOALS[name]) < BONUS_THRESH
@@ -52,7 +53,7 @@ def test_the_expert_completes_its_sub_task_and_only_then_does_the_episode_succee
 
 
 def test_an_idle_arm_is_cut_at_the_episode_length_without_success():
-    env = KitchenTaskEnv(MICROWAVE, image_size=SIZE, episode_length=5)
+    env = make_kitchen_env(MICROWAVE, image_size=SIZE, episode_length=5)
     try:
         env.reset(seed=0)
         ends = [env.step(np.zeros(9))[2:] for _ in range(5)]

@@ -76,10 +76,15 @@ def test_lerobot_eval_runs_a_libero_episode_with_a_cotinyvla_checkpoint(libero_p
     assert (compiling in result.stdout + result.stderr) == bool(compiled)
 
 
-def protocol_vector_env(n_envs: int, episode_length: int):
+def protocol_vector_env(n_envs: int, episode_length: int, fast_render: bool = False):
     prepare_libero()
     config = CoTinyVLALiberoEnv(
-        task="libero_spatial", task_ids=[0], episode_length=episode_length, observation_height=64, observation_width=64
+        task="libero_spatial",
+        task_ids=[0],
+        episode_length=episode_length,
+        observation_height=64,
+        observation_width=64,
+        fast_render=fast_render,
     )
     return config.create_envs(n_envs=n_envs)["libero_spatial"][0]
 
@@ -110,6 +115,30 @@ def test_autoresets_after_episodes_end_do_not_skip_init_states():
     finally:
         batch.close()
         single.close()
+
+
+def test_fast_render_renders_every_episode_from_its_first_frame():
+    """`--env.fast_render=true`: each episode's first observation (after LIBERO's hard reset builds a new
+    renderer) comes from the fast renderer, not from LIBERO's."""
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+
+    first_frames = {}
+    for fast in (False, True):  # one env at a time: robosuite renders into the GL context made current last
+        env = protocol_vector_env(n_envs=1, episode_length=2, fast_render=fast)
+        try:
+            for episode in range(2):
+                observation, _ = env.reset(seed=[7 + episode], options={NEW_ROLLOUT_OPTION: True})
+                frame = observation["pixels"]["image"][0]
+                first_frames[fast, episode] = frame
+                if fast:  # the state the reset left, rendered again now: by the fast renderer
+                    sub_env = env.envs[0].unwrapped
+                    rendered_now = sub_env._format_raw_obs(sub_env._env.env._get_observations(force_update=True))
+                    np.testing.assert_array_equal(frame, rendered_now["pixels"]["image"])
+        finally:
+            env.close()
+    for episode in range(2):
+        difference = np.abs(first_frames[True, episode].astype(int) - first_frames[False, episode].astype(int))
+        assert difference.mean() > 0.5, f"episode {episode}: the fast env rendered as LIBERO does"
 
 
 def test_episode_seeds_derive_from_the_seed_suite_task_and_episode():

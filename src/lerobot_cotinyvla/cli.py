@@ -35,6 +35,7 @@ def _demos(args: argparse.Namespace) -> None:
         action_noise=args.action_noise,
         expert=ExpertSettings(descent_radius=args.descent_radius, via_tolerance=args.via_tolerance),
         workers=args.workers,
+        fast_render=args.fast_render,
     )
     table = success_table(results)
     print(table)
@@ -80,7 +81,7 @@ def _quickstart(args: argparse.Namespace) -> None:
 
     quickstart(
         args.output,
-        tasks=args.tasks,
+        task_ids=list(range(args.tasks)),
         episodes_per_task=args.episodes_per_task,
         max_steps=args.max_steps,
         train_steps=args.steps,
@@ -155,6 +156,12 @@ def _add_commands(subcommands) -> None:
     )
     parser.add_argument(
         "--workers", type=int, help="simulator processes recording episodes side by side (default: one per core)"
+    )
+    parser.add_argument(
+        "--fast-render",
+        action="store_true",
+        help="LIBERO frames without multisampling and reflections, 2.6x faster on a CPU (evaluate with "
+        "--env.fast_render=true)",
     )
     parser.add_argument("--report", help="write the per-task success table (markdown) here")
     parser.set_defaults(run=_demos)

@@ -61,6 +61,9 @@ CPU_PRESET = {
 }
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
+# Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): 2.6x faster env
+# steps on a CPU, about half of the recording's and the evaluation's minutes.
+FAST_RENDER = True
 _LOSS_LINE = re.compile(r"step:\S+ .*?loss:(?P<loss>[0-9.]+)")
 LOG_FREQ = 10  # lerobot-train logs every LOG_FREQ steps
 
@@ -134,7 +137,7 @@ def save_loss_curve(losses: list[tuple[int, float]], path: Path) -> None:
 def quickstart(
     output: str | Path,
     *,
-    tasks: int,
+    task_ids: list[int],
     episodes_per_task: int,
     max_steps: int,
     train_steps: int,
@@ -152,7 +155,7 @@ def quickstart(
     print("[1/6] tiny Qwen3.5 backbone", flush=True)
     backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
-    task_list = [(suite, task_id) for task_id in range(tasks)]
+    task_list = [(suite, task_id) for task_id in task_ids]
     recording = recording_arguments(
         task_list,
         episodes_per_task,
@@ -162,10 +165,11 @@ def quickstart(
         False,
         noisy_repeats,
         DEFAULT_ACTION_NOISE,
-        QUICKSTART_EXPERT,
+        expert=QUICKSTART_EXPERT,
+        fast_render=FAST_RENDER,
     )
     if not dataset.exists():
-        print(f"[2/6] scripted expert: {tasks} {suite} task(s) x {episodes_per_task} init state(s)", flush=True)
+        print(f"[2/6] scripted expert: {suite} task(s) {task_ids} x {episodes_per_task} init state(s)", flush=True)
         results = record_demos(
             dataset,
             task_list,
@@ -174,6 +178,7 @@ def quickstart(
             image_size=model_image_size,  # the model's frame size: no resize, a quarter of the pixels to decode
             noisy_repeats=noisy_repeats,
             expert=QUICKSTART_EXPERT,
+            fast_render=FAST_RENDER,
         )
         print(success_table(results))
     else:
@@ -202,11 +207,12 @@ def quickstart(
         checkpoint,
         output / "eval",
         suite=suite,
-        task_ids=list(range(tasks)),
+        task_ids=list(task_ids),
         episodes_per_task=episodes_per_task + held_out_episodes,
         episode_length=eval_max_steps,
         image_size=model_image_size,
         trained_init_states=episodes_per_task,
+        fast_render=FAST_RENDER,
     )
     report = write_closed_loop_report(result, output / "eval")
     print(result.success_tables())

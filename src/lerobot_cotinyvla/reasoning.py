@@ -52,11 +52,16 @@ def gripper_state_from_gap(gap_m: float) -> GripperState:
     return GripperState.PARTIALLY_CLOSED
 
 
+def panda_finger_gap(finger_joints) -> float:
+    """Gap between the fingers of LIBERO's Panda gripper, whose two finger joints sit at +gap/2 and -gap/2."""
+    return float(finger_joints[0]) - float(finger_joints[1])
+
+
 def gripper_gap_from_state(state: list[float] | tuple[float, ...]) -> float:
     """Gap between the fingers from a state vector: LIBERO's 8 values (eef pos 3, axis-angle 3, finger
     joints at +gap/2 and -gap/2) or Franka Kitchen's 9 (7 arm joints, then each finger's opening)."""
     if len(state) == 8:
-        return float(state[6]) - float(state[7])
+        return panda_finger_gap(state[6:8])
     if len(state) == 9:
         return float(state[7]) + float(state[8])
     raise InputError(

@@ -103,7 +103,17 @@ DEFAULT_SEED, DEFAULT_ACTION_NOISE = PROTOCOL_SEED, 0.2
 
 
 def recording_arguments(
-    tasks, episodes_per_task, max_steps, image_size, seed, keep_failures, noisy_repeats, action_noise, expert
+    tasks,
+    episodes_per_task,
+    max_steps,
+    image_size,
+    seed,
+    keep_failures,
+    noisy_repeats,
+    action_noise,
+    *,
+    expert,
+    fast_render,
 ) -> dict:
     """What `record_demos` writes to RECORDING_FILE (JSON types), so a later run can tell whether the
     recording it finds is the one its own arguments would make."""
@@ -117,6 +127,7 @@ def recording_arguments(
         "noisy_repeats": noisy_repeats,
         "action_noise": action_noise if noisy_repeats else None,
         "expert": asdict(expert),
+        "fast_render": fast_render,
     }
 
 
@@ -153,6 +164,7 @@ def record_demos(
     action_noise: float = DEFAULT_ACTION_NOISE,
     expert: ExpertSettings | None = None,
     workers: int | None = None,
+    fast_render: bool = False,
 ) -> list[EpisodeResult]:
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
 
@@ -162,7 +174,8 @@ def record_demos(
     position actions carry correlated noise of standard deviation ``action_noise``. ``expert``: the
     LIBERO expert's settings (default `ExpertSettings()`). ``workers``: simulator processes (default one
     per core); the recording is the same whatever their number. They are spawned, so a script that
-    calls this with more than one needs Python's `if __name__ == "__main__":` guard.
+    calls this with more than one needs Python's `if __name__ == "__main__":` guard. ``fast_render``:
+    LIBERO frames rendered by `envs.libero.render_fast` (evaluate with `--env.fast_render=true`).
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -211,6 +224,7 @@ def record_demos(
             seed=seed,
             action_noise=action_noise,
             settings=settings,
+            fast_render=fast_render,
         )
         progress = tqdm(total=len(runs), desc="recording demos", unit="episode")
         for result, frames in simulate_episodes(simulator, runs, workers):
@@ -228,8 +242,9 @@ def record_demos(
             raise RuntimeError("no episode was kept (the expert failed every task); nothing to write")
         dataset.finalize()
         arguments = recording_arguments(
-            tasks, episodes_per_task, max_steps, image_size, seed, keep_failures, noisy_repeats, action_noise, settings
-        )
+            tasks, episodes_per_task, max_steps, image_size, seed, keep_failures, noisy_repeats, action_noise,
+            expert=settings, fast_render=fast_render,
+        )  # fmt: skip
         (staging / RECORDING_FILE).write_text(json.dumps(arguments, indent=2) + "\n")
         staging.rename(root)
     finally:

@@ -28,7 +28,7 @@ import torch
 
 from lerobot_cotinyvla.data.kitchen_expert import KitchenExpert
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert
-from lerobot_cotinyvla.envs.kitchen import KITCHEN_SUITE, KitchenTaskEnv
+from lerobot_cotinyvla.envs.kitchen import KITCHEN_SUITE, make_kitchen_env
 from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY, episode_seed, make_task_env, policy_observation
 
 # Per-step correlation of the noise added in noisy repeats: a drift over ~10 steps (0.5 s) that the
@@ -61,8 +61,18 @@ class EpisodeResult:
 class EpisodeSimulator:
     """Simulates `EpisodeRun`s; keeps one env per task, so the runs of a task share its start-up."""
 
-    def __init__(self, *, max_steps: int, image_size: int, seed: int, action_noise: float, settings: ExpertSettings):
+    def __init__(
+        self,
+        *,
+        max_steps: int,
+        image_size: int,
+        seed: int,
+        action_noise: float,
+        settings: ExpertSettings,
+        fast_render: bool = False,
+    ):
         self.max_steps = max_steps
+        self.fast_render = fast_render
         self.image_size = image_size
         self.seed = seed
         self.action_noise = action_noise
@@ -72,10 +82,10 @@ class EpisodeSimulator:
     def env(self, suite: str, task_id: int) -> tuple:
         if (suite, task_id) not in self.envs:
             if suite == KITCHEN_SUITE:
-                env = KitchenTaskEnv(task_id, image_size=self.image_size, episode_length=self.max_steps)
+                env = make_kitchen_env(task_id, image_size=self.image_size, episode_length=self.max_steps)
                 self.envs[suite, task_id] = (env, None)
             else:
-                self.envs[suite, task_id] = make_task_env(suite, task_id, self.image_size)
+                self.envs[suite, task_id] = make_task_env(suite, task_id, self.image_size, self.fast_render)
         return self.envs[suite, task_id]
 
     def close(self) -> None:
@@ -130,7 +140,8 @@ class EpisodeSimulator:
         """Episode ``init_state`` of a Kitchen task is the env reset with that seed (clean only)."""
         env, _ = self.env(run.suite, run.task_id)
         raw, _ = env.reset(seed=run.init_state)
-        expert = KitchenExpert(env.model, env.data, env.task)
+        kitchen = env.unwrapped
+        expert = KitchenExpert(kitchen.model, kitchen.data, kitchen.task)
         frames, success, done = [], False, False
         while not done:
             action = expert.act().astype(np.float32)
@@ -140,13 +151,13 @@ class EpisodeSimulator:
                     WRIST_KEY: raw["pixels"]["image2"],
                     "observation.state": raw["agent_pos"].astype(np.float32),
                     "action": action,
-                    "task": env.task_description,
+                    "task": kitchen.task_description,
                 }
             )
             raw, _, terminated, truncated, info = env.step(action)
             success, done = info["is_success"], terminated or truncated
         result = EpisodeResult(
-            KITCHEN_SUITE, env.task_id, env.task_description, success, len(frames), False, run.init_state, 0.0
+            KITCHEN_SUITE, kitchen.task_id, kitchen.task_description, success, len(frames), False, run.init_state, 0.0
         )
         return result, frames
 

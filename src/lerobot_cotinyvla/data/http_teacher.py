@@ -66,7 +66,13 @@ def image_part(frame: np.ndarray) -> dict:
 
 
 class ChatClient:
-    """Minimal chat-completions client (standard library only)."""
+    """Minimal chat-completions client (standard library only).
+
+    Not huggingface_hub's `InferenceClient` or `http_backoff`: their session refuses every request, a
+    vLLM server on localhost included, while HF_HUB_OFFLINE=1 (how offline clusters run), and
+    `InferenceClient` does not retry an HTTP 500 (measured with huggingface_hub 1.33,
+    `tests/test_http_teacher.py`).
+    """
 
     def __init__(self, endpoint: TeacherEndpoint):
         self.endpoint = endpoint

@@ -69,15 +69,13 @@ class KitchenTaskEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": KITCHEN_FPS}
 
-    def __init__(self, task_id: int, image_size: int = 128, episode_length: int = 280):
+    def __init__(self, task_id: int, image_size: int = 128):
         from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
 
         check_task_id(task_id)
         self.task_id = task_id
         self.task, self.task_description = KITCHEN_TASKS[task_id]
         self.image_size = image_size
-        self.episode_length = episode_length
-        self._max_episode_steps = episode_length  # lerobot-eval's rollout reads its step budget from here
         self.render_mode = "rgb_array"
         self._env = KitchenEnv(tasks_to_complete=[self.task])
         self.model, self.data = self._env.model, self._env.data
@@ -93,7 +91,6 @@ class KitchenTaskEnv(gym.Env):
             }
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), dtype=np.float32)
-        self._steps = 0
 
     def _camera(self, wrist: bool) -> mujoco.MjvCamera:
         camera = mujoco.MjvCamera()
@@ -128,16 +125,13 @@ class KitchenTaskEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs, _ = self._env.reset(seed=seed)
-        self._steps = 0
         return self._observation(obs["observation"]), {"is_success": False, "task": self.task}
 
     def step(self, action):
         obs, _, completed, _, info = self._env.step(np.asarray(action, dtype=np.float64))
-        self._steps += 1
         success = self.task in info["episode_task_completions"]
-        truncated = not success and self._steps >= self.episode_length
         info = {"is_success": success, "task": self.task}
-        return self._observation(obs["observation"]), float(success), bool(completed), truncated, info
+        return self._observation(obs["observation"]), float(success), bool(completed), False, info
 
     def render(self) -> np.ndarray:
         return self._render(wrist=False)
@@ -147,6 +141,12 @@ class KitchenTaskEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
         self._env.close()
+
+
+def make_kitchen_env(task_id: int, image_size: int = 128, episode_length: int = 280) -> gym.Env:
+    """A Kitchen sub-task cut after ``episode_length`` control steps by gymnasium's `TimeLimit` (whose
+    `_max_episode_steps` is where lerobot-eval's rollout reads its step budget)."""
+    return gym.wrappers.TimeLimit(KitchenTaskEnv(task_id, image_size), max_episode_steps=episode_length)
 
 
 @EnvConfig.register_subclass(ENV_TYPE)
@@ -202,7 +202,7 @@ class CoTinyVLAKitchenEnv(EnvConfig):
         task_ids = self.task_ids if self.task_ids is not None else list(range(len(KITCHEN_TASKS)))
 
         def factory(task_id: int):
-            return lambda: KitchenTaskEnv(task_id, **self.gym_kwargs)
+            return lambda: make_kitchen_env(task_id, **self.gym_kwargs)
 
         return {
             KITCHEN_SUITE: {

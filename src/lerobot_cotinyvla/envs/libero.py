@@ -12,6 +12,7 @@ import os
 import uuid
 import zlib
 from dataclasses import fields
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -90,14 +91,14 @@ def suite_instructions(suite_name: str) -> list[str]:
     return [suite.get_task(i).language for i in range(suite.n_tasks)]
 
 
-def make_task_env(suite_name: str, task_id: int, image_size: int):
-    """LeRobot's gym LIBERO env for one task (both cameras, 8-dim state), and its observation pipeline."""
+def make_task_env(suite_name: str, task_id: int, image_size: int, fast_render: bool = False):
+    """LeRobot's gym LIBERO env for one task (both cameras, 8-dim state; `fast_render` as in
+    `libero_task_env_class`), and its observation pipeline."""
     prepare_libero()
-    from lerobot.envs.libero import LiberoEnv
     from libero.libero import benchmark
 
     suite = benchmark.get_benchmark_dict()[suite_name]()
-    env = LiberoEnv(
+    env = libero_task_env_class()(
         task_suite=suite,
         task_id=task_id,
         task_suite_name=suite_name,
@@ -105,9 +106,55 @@ def make_task_env(suite_name: str, task_id: int, image_size: int):
         obs_type="pixels_agent_pos",
         observation_height=image_size,
         observation_width=image_size,
+        fast_render=fast_render,
     )
     env_preprocessor, _ = LiberoEnvConfig(task=suite_name).get_env_processors()
     return env, env_preprocessor
+
+
+def render_fast(robosuite_env) -> None:
+    """Turn off multisampling and reflections in a robosuite env's offscreen renderer (until its next hard reset).
+
+    Without a GPU, MuJoCo renders through Mesa's software EGL, where a LIBERO frame costs the same at
+    64x64 as at full size: its 4x multisampled buffer and the second pass that mirrors the scene in the
+    table's reflective material dominate. Without both a LIBERO env step (two cameras, 64x64) took 0.076 s
+    instead of 0.20 s on 2 cores (`benchmarks/libero_render_cpu.py`). The frames differ from LIBERO's at
+    edges and on the table's sheen (a mean 1-4 of 255 per pixel), so a policy is evaluated the way its
+    demonstrations were rendered.
+    """
+    import mujoco
+
+    context, model = robosuite_env.sim._render_context_offscreen, robosuite_env.sim.model
+    context.gl_ctx.make_current()
+    if model.vis.quality.offsamples:  # the sample count is read when the GPU-side context is made
+        model.vis.quality.offsamples = 0
+        context.con.free()
+        context._set_mujoco_context_and_buffers()
+    context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+
+@cache
+def libero_task_env_class() -> type:
+    """LeRobot's `LiberoEnv` with an optional fast renderer, built on first use (importing LIBERO is slow
+    and needs its config in place)."""
+    from lerobot.envs.libero import LiberoEnv
+
+    class LiberoTaskEnv(LiberoEnv):
+        """``fast_render``: every episode from its first frame rendered by `render_fast` (LIBERO's hard
+        reset builds a new renderer, so it is set again after each reset)."""
+
+        def __init__(self, *args, fast_render: bool = False, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.fast_render = fast_render
+
+        def reset(self, seed=None, **kwargs):
+            observation, info = super().reset(seed=seed, **kwargs)
+            if self.fast_render:
+                render_fast(self._env.env)
+                observation = self._format_raw_obs(self._env.env._get_observations(force_update=True))
+            return observation, info
+
+    return LiberoTaskEnv
 
 
 def policy_observation(raw_observation: dict, env_preprocessor) -> dict[str, torch.Tensor]:

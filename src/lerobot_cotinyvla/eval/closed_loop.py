@@ -72,9 +72,11 @@ def evaluate_checkpoint(
     image_size: int,
     trained_init_states: int,
     seed: int = PROTOCOL_SEED,
+    fast_render: bool = False,
 ) -> ClosedLoopResult:
     """``episodes_per_task`` episodes of each task from init states 0, 1, ...; the first
-    ``trained_init_states`` of them are the ones the checkpoint was trained on. Writes ``out``'s
+    ``trained_init_states`` of them are the ones the checkpoint was trained on (``fast_render``: see
+    `CoTinyVLALiberoEnv`). Writes ``out``'s
     ``eval_info.json`` (as lerobot-eval does) and its records folder."""
     prepare_libero()
     out.mkdir(parents=True, exist_ok=True)
@@ -86,6 +88,7 @@ def evaluate_checkpoint(
         observation_width=image_size,
         records_dir=str(out / RECORDS_FOLDER),
         think_videos="first:1",
+        fast_render=fast_render,
     )
     policy_config = PreTrainedConfig.from_pretrained(checkpoint)
     policy_config.pretrained_path = Path(checkpoint)

@@ -14,7 +14,9 @@ later batches skip init states, and which ones depends on when episodes succeed 
 - the seed of episode k is drawn from (seed, suite, task, k) by NumPy's `SeedSequence`, where
   lerobot-eval passes seed + k;
 - an episode that fails ends at the step budget with `truncated`, so the env knows every episode's
-  length (LeRobot's env never ends a failed one: the rollout just stops);
+  length (LeRobot's env never ends a failed one: the rollout just stops). The sub-env counts the
+  steps itself rather than under gymnasium's `TimeLimit`: it writes the episode's record in the step
+  that ends it, and a wrapper outside it would set `truncated` after that step had returned;
 - the env's `render_fps` is the control rate, so lerobot-eval's own videos play in real time;
 - with `records_dir`, every finished episode appends a record (`eval/episode_records.py`) and, as
   `think_videos` selects, a video with the policy's PLAN and THINK under both views.
@@ -33,10 +35,11 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.configs import LiberoEnv as LiberoEnvConfig
 from lerobot.envs.utils import freeze_after_episode_end
 
-from lerobot_cotinyvla.envs.libero import episode_seed
+from lerobot_cotinyvla.envs.libero import episode_seed, libero_task_env_class
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome, EpisodeRecorder
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection
+from lerobot_cotinyvla.reasoning import panda_finger_gap
 
 ENV_TYPE = "cotinyvla_libero"
 
@@ -51,10 +54,13 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
         `max_parallel_tasks=1` (one policy serves the tasks' episodes one task at a time).
     think_videos: which recorded episodes get a reasoning video: "none", "all", "failures" or
         "first:N" (episodes 0..N-1 of every task).
+    fast_render: render without multisampling and reflections (`envs.libero.render_fast`), 2.6x faster
+        env steps on a CPU; for policies whose demonstrations were recorded so (`cotinyvla quickstart`).
     """
 
     records_dir: str | None = None
     think_videos: str = "first:1"
+    fast_render: bool = False
 
     def __post_init__(self):
         super().__post_init__()
@@ -121,6 +127,7 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
             camera_name_mapping=self.camera_name_mapping,
             recorder=recorder,
             task_group=group,
+            fast_render=self.fast_render,
             **group_kwargs,
             **kwargs,
         )
@@ -129,9 +136,8 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
 @cache
 def protocol_env_class() -> type[gym.Env]:
     """The sub-env class, built on first use: importing LIBERO is slow and needs its config in place."""
-    from lerobot.envs.libero import LiberoEnv
 
-    class ProtocolLiberoEnv(LiberoEnv):
+    class ProtocolLiberoEnv(libero_task_env_class()):
         """Sub-env ``slot`` of a batch of ``n_envs``: its r-th episode is episode r * n_envs + slot."""
 
         def __init__(self, *args, recorder: EpisodeRecorder | None = None, task_group: str | None = None, **kwargs):
@@ -207,8 +213,7 @@ def protocol_env_class() -> type[gym.Env]:
             )
 
         def observe(self, observation: dict) -> None:
-            qpos = observation["robot_state"]["gripper"]["qpos"]
-            self.gripper_gaps.append(float(qpos[0] - qpos[1]))
+            self.gripper_gaps.append(panda_finger_gap(observation["robot_state"]["gripper"]["qpos"]))
             if self.frames is not None:
                 # Views in camera order, upright: LIBERO renders upside down (LiberoProcessorStep flips them too).
                 pixels = observation["pixels"]

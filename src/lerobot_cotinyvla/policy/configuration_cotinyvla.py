@@ -103,6 +103,12 @@ class CoTinyVLAConfig(PreTrainedConfig):
             tokenizer, which splits words more finely than Qwen3.5's (tests/test_reasoning_caps.py).
         prepack_cpu_linears: bfloat16 inference on the CPU keeps oneDNN-prepacked weights (a decode
             step's weight products about 1.5x faster, one more copy of the weights in host memory).
+        flush_cpu_denormals: the policy sets the CPU's flush-to-zero mode (`torch.set_flush_denormal`, for
+            the process's compute thread) when it is built. The triangular solves of the Gated DeltaNet
+            layers' delta rule make float32 values below 1.2e-38 that the CPU computes with slow
+            microcode: with them the tiny model's training step took 0.26 s at batch 8 on one core,
+            flushed 0.16 s (`benchmarks/denormals_cpu.py`). Such values change no result at float32's
+            resolution. No effect on CUDA.
         compile_generation / compile_backend / static_cache_tokens: run every generation pass (each
             pass of a chunk or a PLAN after its first) through `torch.compile` on one static cache of
             static_cache_tokens tokens (`generation_graphs.py`). On CUDA the "inductor" backend replays
@@ -172,6 +178,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     constrained_think: bool = True
     max_think_slot_tokens: int = 24
     prepack_cpu_linears: bool = True
+    flush_cpu_denormals: bool = True
     compile_generation: bool = False
     compile_backend: str = "inductor"
     static_cache_tokens: int = 2048

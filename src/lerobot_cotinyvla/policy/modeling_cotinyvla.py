@@ -66,6 +66,8 @@ class CoTinyVLAPolicy(PreTrainedPolicy):
     ):
         super().__init__(config)
         config.validate_features()
+        if config.flush_cpu_denormals:
+            torch.set_flush_denormal(True)
         # LeRobot hands the dataset's metadata exactly when it builds a policy to train (fresh,
         # --policy.path or --resume): then the weights are float32 masters (see CoTinyVLAModel).
         label_index = None
