@@ -44,3 +44,19 @@ def test_the_policy_backbone_trains_through_the_chunked_rule(make_config):
     policy = CoTinyVLAPolicy(make_config())
     layers = [m for m in policy.model.backbone.modules() if hasattr(m, "chunk_gated_delta_rule")]
     assert layers and all(m.chunk_gated_delta_rule is chunked_gated_delta_rule for m in layers)
+
+
+def test_a_policy_flushes_denormal_floats_on_the_cpu_unless_told_not_to(make_config):
+    """The delta rule's triangular solves make float32 values below 1.2e-38; the CPU computes those in slow
+    microcode (`benchmarks/denormals_cpu.py`), so a policy sets flush-to-zero when it is built."""
+    from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+
+    denormal = torch.tensor([1e-39])
+    torch.set_flush_denormal(False)
+    try:
+        CoTinyVLAPolicy(make_config(flush_cpu_denormals=False))
+        assert (denormal * 1.0).item() > 0.0
+        CoTinyVLAPolicy(make_config())
+        assert (denormal * 1.0).item() == 0.0
+    finally:
+        torch.set_flush_denormal(False)
