@@ -30,8 +30,8 @@ def test_quickstart_runs_end_to_end(tmp_path):
     output = tmp_path / "qs"
     result = run_quickstart(
         output,
-        "--tasks",
-        "1",
+        "--task-ids",
+        "0",
         "--episodes-per-task",
         "1",
         "--max-steps",
@@ -81,7 +81,17 @@ def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path)
     recorded init states each, evaluated on those and on one more per task; whatever the success, both
     rates are measured and reported apart."""
     output = tmp_path / "object"
-    options = ["--suite", "libero_object", "--tasks", "2", "--episodes-per-task", "3", "--held-out-episodes", "1"]
+    options = [
+        "--suite",
+        "libero_object",
+        "--task-ids",
+        "0",
+        "1",
+        "--episodes-per-task",
+        "3",
+        "--held-out-episodes",
+        "1",
+    ]
     options += ["--max-steps", "250", "--steps", "400", "--batch-size", "4", "--eval-max-steps", "250"]
     options += ["--noisy-repeats", "0"]  # the run measured in docs/training.md
     result = run_quickstart(output, *options, timeout=3600)

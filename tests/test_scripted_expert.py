@@ -118,3 +118,28 @@ def test_a_via_tolerance_leaves_the_lift_before_its_slow_last_centimetres():
     expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", ExpertSettings(via_tolerance=0.03))
     expert.phase = Phase.DOWN_TO_OBJECT
     assert expert.tolerance() == ExpertSettings().position_tolerance
+
+
+def height_left_when_the_fingers_open(settings: ExpertSettings) -> float:
+    """How far above its place point the held bowl is when the expert opens the fingers, lowered 2 mm per step."""
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", settings)
+    expert.phase = Phase.DOWN_TO_TARGET
+    plate = np.array([0.2, 0.0, 0.9])
+    place = plate + [0.0, 0.0, expert.place_height]
+    for step in range(settings.phase_step_limit):
+        bowl = place + [0.0, 0.0, 0.1 - 0.002 * step]
+        expert.act({"akita_black_bowl_1_pos": bowl, "plate_1_pos": plate, "robot0_eef_pos": bowl + [0, 0, 0.05]})
+        if expert.phase is Phase.OPEN:
+            return float(bowl[2] - place[2])
+    raise AssertionError("the fingers never opened")
+
+
+def test_a_place_tolerance_opens_the_fingers_before_the_slow_last_centimetres():
+    """With a 3 cm place tolerance the bowl is let go within 3 cm of its place point (within 1.2 cm by
+    default); the other phases keep their tolerances."""
+    default = height_left_when_the_fingers_open(ExpertSettings())
+    early = height_left_when_the_fingers_open(ExpertSettings(place_tolerance=0.03))
+    assert 0.008 <= default < 0.012 and 0.026 <= early < 0.03
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", ExpertSettings(place_tolerance=0.03))
+    expert.phase = Phase.DOWN_TO_OBJECT
+    assert expert.tolerance() == ExpertSettings().position_tolerance

@@ -33,7 +33,9 @@ def _demos(args: argparse.Namespace) -> None:
         keep_failures=args.keep_failures,
         noisy_repeats=args.noisy_repeats,
         action_noise=args.action_noise,
-        expert=ExpertSettings(descent_radius=args.descent_radius, via_tolerance=args.via_tolerance),
+        expert=ExpertSettings(
+            descent_radius=args.descent_radius, via_tolerance=args.via_tolerance, place_tolerance=args.place_tolerance
+        ),
         workers=args.workers,
         fast_render=args.fast_render,
     )
@@ -81,7 +83,7 @@ def _quickstart(args: argparse.Namespace) -> None:
 
     quickstart(
         args.output,
-        task_ids=list(range(args.tasks)),
+        task_ids=args.task_ids,
         episodes_per_task=args.episodes_per_task,
         max_steps=args.max_steps,
         train_steps=args.steps,
@@ -155,6 +157,9 @@ def _add_commands(subcommands) -> None:
         "--via-tolerance", type=float, help="LIBERO expert: leave via points (hover, lift, carry) this close (m)"
     )
     parser.add_argument(
+        "--place-tolerance", type=float, help="LIBERO expert: open the fingers once the object is this close (m)"
+    )
+    parser.add_argument(
         "--workers", type=int, help="simulator processes recording episodes side by side (default: one per core)"
     )
     parser.add_argument(
@@ -205,7 +210,13 @@ def _add_commands(subcommands) -> None:
     parser = subcommands.add_parser("quickstart", help="the main job offline on CPU: backbone, demos, labels, train")
     parser.add_argument("--output", default="outputs/quickstart")
     parser.add_argument("--suite", default="libero_spatial", choices=["libero_spatial", "libero_object"])
-    parser.add_argument("--tasks", type=int, default=2, help="tasks 0..N-1 of the suite to record")
+    parser.add_argument(
+        "--task-ids",
+        type=int,
+        nargs="+",
+        help="the suite's tasks to record and evaluate (default: quickstart.QUICKSTART_TASK_IDS, libero_spatial's "
+        "two chosen in docs/training.md)",
+    )
     parser.add_argument("--episodes-per-task", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
     parser.add_argument("--steps", type=int, default=2400, help="training steps")

@@ -59,6 +59,8 @@ CPU_PRESET = {
     "policy.state_std_floor": 0.05,
     "policy.state_noise_std": "[0.005,0.005,0.005,0.05,0.05,0.05,0.002,0.002]",
 }
+# The libero_spatial tasks the quickstart records and evaluates by default (docs/training.md says why).
+QUICKSTART_TASK_IDS = (0, 1)
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
 # Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): 2.6x faster env
@@ -137,7 +139,7 @@ def save_loss_curve(losses: list[tuple[int, float]], path: Path) -> None:
 def quickstart(
     output: str | Path,
     *,
-    task_ids: list[int],
+    task_ids: list[int] | None,
     episodes_per_task: int,
     max_steps: int,
     train_steps: int,
@@ -149,12 +151,14 @@ def quickstart(
     model_image_size: int = 64,
 ) -> Path:
     """The main job; ``held_out_episodes`` more episodes per task evaluate init states the recording
-    never used (init states ``episodes_per_task``, ``episodes_per_task + 1``, ...)."""
+    never used (init states ``episodes_per_task``, ``episodes_per_task + 1``, ...). ``task_ids`` None:
+    QUICKSTART_TASK_IDS."""
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
     print("[1/6] tiny Qwen3.5 backbone", flush=True)
     backbone = write_tiny_backbone(output / "backbone", overwrite=True)
     dataset = output / "dataset"
+    task_ids = list(QUICKSTART_TASK_IDS if task_ids is None else task_ids)
     task_list = [(suite, task_id) for task_id in task_ids]
     recording = recording_arguments(
         task_list,
@@ -207,7 +211,7 @@ def quickstart(
         checkpoint,
         output / "eval",
         suite=suite,
-        task_ids=list(task_ids),
+        task_ids=task_ids,
         episodes_per_task=episodes_per_task + held_out_episodes,
         episode_length=eval_max_steps,
         image_size=model_image_size,

@@ -62,6 +62,10 @@ class ExpertSettings:
     # proportional controller's slow last centimetres, where the state barely changes and the next phase's
     # start cannot be told from it, then never happen there. None (default) uses `position_tolerance`.
     via_tolerance: float | None = None
+    # The way down onto the target ends, and the fingers open, once the held object is this close to its
+    # place point: the object drops the rest. The same slow last centimetres as at the via points, where
+    # a policy that creeps down never reaches the state the expert opens in. None uses `position_tolerance`.
+    place_tolerance: float | None = None
     gripper_steps: int = 12
     phase_step_limit: int = 80
 
@@ -149,6 +153,8 @@ class PickPlaceExpert:
         s = self.settings
         if s.via_tolerance is not None and self.phase in (Phase.ABOVE_OBJECT, Phase.LIFT, Phase.ABOVE_TARGET):
             return s.via_tolerance
+        if s.place_tolerance is not None and self.phase is Phase.DOWN_TO_TARGET:
+            return s.place_tolerance
         return s.position_tolerance
 
     def descent_left(self, error: np.ndarray) -> float:
