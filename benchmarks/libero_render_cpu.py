@@ -11,6 +11,8 @@ frames' mean and largest difference (0-255) at the reset.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import os
 import time
 
@@ -40,9 +42,10 @@ def main() -> None:
     for _ in range(args.rounds):  # one env at a time: robosuite renders into the GL context made current last
         row = []
         for fast in (False, True):
-            env, _ = make_task_env(args.suite, args.task_id, args.image_size, fast_render=fast)
-            env.init_state_id = 0
-            observation, _ = env.reset(seed=episode_seed(7, args.suite, args.task_id, 0))
+            with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints its task order and asset notes
+                env, _ = make_task_env(args.suite, args.task_id, args.image_size, fast_render=fast)
+                env.init_state_id = 0
+                observation, _ = env.reset(seed=episode_seed(7, args.suite, args.task_id, 0))
             frames[fast] = observation["pixels"]
             row.append(step_seconds(env, args.steps))
             env.close()

@@ -1,20 +1,18 @@
 """A closed-loop test that can fail: a policy trained by `lerobot-train` must solve its task in `lerobot-eval`.
 
-The smallest honest setting: one libero_spatial task, one scripted-expert demonstration from init state
-0, the quickstart's CPU preset and labels, then `lerobot-eval` on the paper's protocol config from the
-same init state. A policy that replays nothing but what it observes solves it only if observations,
-image orientation, normalisation, chunk order and un-normalisation agree between training and
-evaluation.
+The smallest honest setting: one libero_spatial task, the scripted expert's demonstration from init state
+0 with two DART repeats (recorded and evaluated with the fast renderer), the quickstart's CPU preset and
+labels, then `lerobot-eval` on the paper's protocol config from the same init state, within LeRobot's
+280-step budget for libero_spatial. A policy that replays nothing but what it observes solves it only if
+observations, image orientation, normalisation, chunk order and un-normalisation agree between training
+and evaluation.
 
-Slow, and not passing yet: measured on 2 cores with the earlier 8 + 8-frame preset (8.6 minutes), the
-400 training steps reach an action L1 of 0.039 and a reasoning CE of 0.15; in closed loop the gripper
-closes twice on the bowl's side and once on nothing, and the THINK stays at PLAN step 1. With the
-current preset (1 + 1 frames, image augmentation) it takes 4.1 minutes and fails too: at step 296 the
-fingers are closed on nothing (a 0.1 cm gap) and the THINK holds PLAN step 3, the lift
-(docs/training.md, "The CPU preset"). With the state floor and noise of the preset (the orientation
-cue removed) it took 6.5 minutes beside another training and failed again the same way: at step 296
-the fingers are closed on nothing (a 0.1 cm gap) and the THINK holds PLAN step 3, the lift. It joins
-the default run once a preset passes it within CI's budget; the target is not lowered here.
+Slow, and not passing yet (docs/training.md, "The CPU preset"): with 1500 training steps (17.6 minutes
+beside another training on 2 cores) the THINK runs through the PLAN to step 5, "lower the black bowl
+onto the plate", by env step 88, but the fingers closed on nothing at step 64 (a 0.1 cm gap) and the
+episode ends at the cap. Earlier settings (one clean demonstration, 400 steps) failed the same way at
+step 296. It joins the default run once a preset passes it within CI's budget; the target is not
+lowered here.
 """
 
 import json
@@ -33,17 +31,24 @@ pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
 )
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-TRAINING_STEPS = 400  # batch 8: about 26 epochs over the demonstration's frames
+TRAINING_STEPS = 1500
 IMAGE_SIZE = 64
+TASK = 0
 
 
 @pytest.mark.slow
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
     dataset = tmp_path / "dataset"
-    (demo,) = record_demos(
-        dataset, [("libero_spatial", 0)], max_steps=250, image_size=IMAGE_SIZE, expert=QUICKSTART_EXPERT
+    demos = record_demos(
+        dataset,
+        [("libero_spatial", TASK)],
+        max_steps=250,
+        image_size=IMAGE_SIZE,
+        noisy_repeats=2,
+        expert=QUICKSTART_EXPERT,
+        fast_render=True,
     )
-    assert demo.success
+    assert all(demo.success for demo in demos)
     annotate(
         dataset,
         rule_labeller(every_chunk=True),
@@ -56,8 +61,9 @@ def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(t
         f"--config_path={CONFIGS / 'env' / 'libero_spatial.yaml'}",
         f"--policy.path={train / 'checkpoints' / 'last' / 'pretrained_model'}",
         "--policy.device=cpu",
-        "--env.task_ids=[0]",
-        "--env.episode_length=300",
+        f"--env.task_ids=[{TASK}]",
+        "--env.episode_length=280",
+        "--env.fast_render=true",
         f"--env.observation_height={IMAGE_SIZE}",
         f"--env.observation_width={IMAGE_SIZE}",
         f"--env.records_dir={tmp_path / 'eval' / 'records'}",

@@ -11,6 +11,7 @@ import pytest
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.eval.episode_records import read_records
+from lerobot_cotinyvla.reasoning import parse_plan, parse_think
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
@@ -103,3 +104,28 @@ def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path)
     assert re.search(r"closed-loop success \d+% on training init states; \d+% on held-out init states", result.stdout)
     records = read_records(output / "eval" / "records")
     assert [(r["task_id"], r["init_state"]) for r in records] == [(t, i) for t in (0, 1) for i in range(4)]
+
+
+def repeats_a_word_three_times(text: str) -> bool:
+    words = text.split()
+    return any(words[i] == words[i + 1] == words[i + 2] for i in range(len(words) - 2))
+
+
+@pytest.mark.slow
+def test_the_quickstart_with_its_defaults_solves_3_of_its_4_training_episodes(tmp_path):
+    """The main job's target (docs/training.md): at least 3 of the 4 training episodes, every PLAN and THINK
+    a well-formed span of the teacher's. Not met yet; the target is not lowered here."""
+    output = tmp_path / "qs"
+    run_quickstart(output, timeout=3600)
+    info = json.loads((output / "eval" / "eval_info.json").read_text())
+    records = read_records(output / "eval" / "records")
+    teacher = CoTLabelIndex.from_dataset(output / "dataset")
+    teacher_plans = {tuple(parse_plan(teacher.labels(e, 0.0).plan)) for e in teacher.rows_by_episode}
+    assert {tuple(parse_plan(r["plan"])) for r in records} == teacher_plans  # one per task, every step present
+    for record in records:
+        plan = parse_plan(record["plan"])
+        for chunk in record["chunks"]:
+            parse_think(chunk["think"], len(plan))
+            assert not repeats_a_word_three_times(chunk["think"]), chunk["think"]
+    assert info["overall"]["n_episodes"] == 4
+    assert sum(r["success"] for r in records) >= 3, [(r["task_id"], r["init_state"], r["steps"]) for r in records]

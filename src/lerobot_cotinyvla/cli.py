@@ -219,10 +219,13 @@ def _add_commands(subcommands) -> None:
     )
     parser.add_argument("--episodes-per-task", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
-    parser.add_argument("--steps", type=int, default=2400, help="training steps")
+    parser.add_argument("--steps", type=int, default=3600, help="training steps")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument(
-        "--eval-max-steps", type=int, default=250, help="step cap of each closed-loop episode (the recording's cap)"
+        "--eval-max-steps",
+        type=int,
+        default=280,
+        help="step cap of each closed-loop episode (LeRobot's budget for libero_spatial and libero_object)",
     )
     parser.add_argument("--noisy-repeats", type=int, default=2, help="DART episodes per init state (see demos)")
     parser.add_argument(

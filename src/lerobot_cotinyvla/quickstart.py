@@ -59,8 +59,10 @@ CPU_PRESET = {
     "policy.state_std_floor": 0.05,
     "policy.state_noise_std": "[0.005,0.005,0.005,0.05,0.05,0.05,0.002,0.002]",
 }
-# The libero_spatial tasks the quickstart records and evaluates by default (docs/training.md says why).
-QUICKSTART_TASK_IDS = (0, 1)
+# The libero_spatial tasks the quickstart records and evaluates by default: task 0 and task 2 (the bowl at the
+# table's centre), whose expert episodes are the shortest (115-128 steps clean against 188-228 for task 1),
+# so recording and evaluation cost least, and whose policies reached the PLAN's last steps (docs/training.md).
+QUICKSTART_TASK_IDS = (0, 2)
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
 # Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): 2.6x faster env

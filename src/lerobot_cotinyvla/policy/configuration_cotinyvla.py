@@ -106,8 +106,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
         flush_cpu_denormals: the policy sets the CPU's flush-to-zero mode (`torch.set_flush_denormal`, for
             the process's compute thread) when it is built. The triangular solves of the Gated DeltaNet
             layers' delta rule make float32 values below 1.2e-38 that the CPU computes with slow
-            microcode: with them the tiny model's training step took 0.26 s at batch 8 on one core,
-            flushed 0.16 s (`benchmarks/denormals_cpu.py`). Such values change no result at float32's
+            microcode: flushed, a training step of the quickstart's model is 1.4-1.9x faster at
+            batch 8 on one core (`benchmarks/denormals_cpu.py`). Such values change no result at float32's
             resolution. No effect on CUDA.
         compile_generation / compile_backend / static_cache_tokens: run every generation pass (each
             pass of a chunk or a PLAN after its first) through `torch.compile` on one static cache of
