@@ -10,9 +10,9 @@ and evaluation.
 Slow, and not passing yet (docs/training.md, "The CPU preset"): with 1500 training steps (16.6 minutes
 beside another training on 2 cores) the THINK runs through the PLAN to step 5, "lower the black bowl
 onto the plate", by env step 104 with the bowl held (a 0.5 cm finger gap), then goes back and forth
-between steps 3 (lift) and 5 until the cap; the fingers never open. Earlier settings (one clean demonstration, 400 steps) failed the same way at
-step 296. It joins the default run once a preset passes it within CI's budget; the target is not
-lowered here.
+between steps 3 (lift) and 5 until the cap; the fingers never open. Earlier settings (one clean
+demonstration, 400 steps) closed the fingers on nothing and held PLAN step 3 at step 296. It joins the
+default run once a preset passes it within CI's budget; the target is not lowered here.
 """
 
 import json
