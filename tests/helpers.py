@@ -9,7 +9,7 @@ from pathlib import Path
 
 import torch
 
-from lerobot_cotinyvla.data.cot_columns import episode_rows
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex, episode_rows
 from lerobot_cotinyvla.reasoning import GripperState, Think
 
 THIRD, WRIST = "observation.images.image", "observation.images.image2"
@@ -64,10 +64,13 @@ def raw_training_batch(batch_size: int = 2, frames: int = 8, image_size: int = 6
     }
 
 
-def training_batch(preprocessor, raw: dict) -> dict:
-    """Preprocess like lerobot-train; the language rows ride along as a collate that keeps them would."""
+def training_batch(policy, preprocessor, raw: dict) -> dict:
+    """What lerobot-train hands the policy: LeRobot's batch step drops the language rows, and the policy
+    reads its labels from the dataset's CoT index by episode (here an index of ``raw``'s rows)."""
+    episodes = raw["episode_index"].tolist()
+    policy.training_streams.label_index = CoTLabelIndex(dict(zip(episodes, raw["language_persistent"], strict=True)))
     batch = preprocessor(raw)
-    batch["language_persistent"] = raw["language_persistent"]
+    assert "language_persistent" not in batch
     return batch
 
 

@@ -121,7 +121,7 @@ def test_evaluation_chunk_equals_the_training_forward_on_the_same_stream(make_co
     raw["observation.state"] = observation["observation.state"].unsqueeze(1).repeat(1, 8, 1)
     raw["task"] = observation["task"]
     with torch.no_grad():
-        inputs, _ = policy.training_streams.build(training_batch(pre, raw))
+        inputs, _ = policy.training_streams.build(training_batch(policy, pre, raw))
         hidden, _ = policy.model.hidden_states(inputs)
         trained = policy.model.action_chunk(hidden[:, -1])[0]
     torch.testing.assert_close(evaluated, trained, atol=1e-4, rtol=1e-4)
