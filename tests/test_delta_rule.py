@@ -51,12 +51,11 @@ def test_a_policy_flushes_denormal_floats_on_the_cpu_unless_told_not_to(make_con
     microcode (`benchmarks/denormals_cpu.py`), so a policy sets flush-to-zero when it is built."""
     from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 
-    denormal = torch.tensor([1e-39])
-    torch.set_flush_denormal(False)
+    torch.set_flush_denormal(False)  # an earlier test's policy may have set it
     try:
         CoTinyVLAPolicy(make_config(flush_cpu_denormals=False))
-        assert (denormal * 1.0).item() > 0.0
+        assert (torch.tensor([1e-39]) * 1.0).item() > 0.0
         CoTinyVLAPolicy(make_config())
-        assert (denormal * 1.0).item() == 0.0
+        assert (torch.tensor([1e-39]) * 1.0).item() == 0.0
     finally:
         torch.set_flush_denormal(False)
