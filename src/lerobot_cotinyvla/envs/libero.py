@@ -119,7 +119,7 @@ def render_fast(robosuite_env) -> None:
     64x64 as at full size: its 4x multisampled buffer and the second pass that mirrors the scene in the
     table's reflective material dominate. Without both a LIBERO env step (two cameras, 64x64) took 0.076 s
     instead of 0.20 s on 2 cores (`benchmarks/libero_render_cpu.py`). The frames differ from LIBERO's at
-    edges and on the table's sheen (a mean 1-4 of 255 per pixel), so a policy is evaluated the way its
+    edges and on the table's sheen (4 of 255 per pixel on average), so a policy is evaluated the way its
     demonstrations were rendered.
     """
     import mujoco
