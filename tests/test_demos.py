@@ -124,3 +124,20 @@ def test_lerobot_eval_starts_each_training_init_state_in_its_recorded_scene(tmp_
                 np.testing.assert_array_equal(observation[key][0].numpy(), recorded[key].numpy(), err_msg=key)
     finally:
         env.close()
+
+
+@needs_libero
+def test_a_recorded_episode_goes_on_after_the_bowl_lands_until_the_fingers_are_open(tmp_path):
+    """LIBERO counts the bowl on the plate a few steps after the fingers start to open; the recording keeps
+    the expert's whole release (`gripper_steps` frames that hold still with the fingers open) after it."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    settings = ExpertSettings(via_tolerance=0.03)
+    (result,) = record_demos(
+        tmp_path / "demos", [("libero_spatial", 2)], image_size=32, expert=settings, fast_render=True
+    )
+    assert result.success
+    actions = LeRobotDataset("local/cotinyvla_libero_demos", root=tmp_path / "demos").hf_dataset["action"]
+    gripper = np.array([float(action[6]) for action in actions])
+    released = int(np.flatnonzero(np.diff(np.sign(gripper)) < 0)[-1]) + 1  # the first frame of the release
+    assert len(gripper) - released == settings.gripper_steps and (gripper[released:] < 0).all()

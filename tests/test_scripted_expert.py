@@ -143,3 +143,30 @@ def test_a_place_tolerance_opens_the_fingers_before_the_slow_last_centimetres():
     expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", ExpertSettings(place_tolerance=0.03))
     expert.phase = Phase.DOWN_TO_OBJECT
     assert expert.tolerance() == ExpertSettings().position_tolerance
+
+
+def lower_onto_the_plate(settings: ExpertSettings) -> tuple[list[float], float]:
+    """The expert's commanded downward speeds while it lowers a held bowl onto the plate, the hand moving
+    1.2 cm per step at full speed (as LIBERO's arm does under OSC_POSE), and the bowl's height above its
+    place point when the fingers open."""
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", settings)
+    expert.phase = Phase.DOWN_TO_TARGET
+    plate = np.array([0.2, 0.0, 0.9])
+    place = plate + [0.0, 0.0, expert.place_height]
+    bowl = place + [0.01, 0.0, 0.2]
+    speeds = []
+    while expert.phase is Phase.DOWN_TO_TARGET:
+        action = expert.act({"akita_black_bowl_1_pos": bowl, "plate_1_pos": plate, "robot0_eef_pos": bowl + 0.05})
+        speeds.append(-float(action[2]))
+        bowl = bowl + 0.012 * action[:3]
+    return speeds, float(bowl[2] - place[2])
+
+
+def test_a_minimum_place_speed_lowers_the_bowl_to_its_place_height_without_the_proportional_creep():
+    """By default the way down slows down for its last 3.5 cm (under 0.3 of full speed here, down to 0.07 in
+    LIBERO, where the arm lags) and the fingers open 1.2 cm above the place point (the 3-D tolerance); with a
+    minimum place speed of 0.3 every step goes at least that fast, down to the place height."""
+    creep, default_height = lower_onto_the_plate(ExpertSettings())
+    steady, steady_height = lower_onto_the_plate(ExpertSettings(place_min_speed=0.3))
+    assert sum(speed < 0.3 for speed in creep) >= 5 and 0.008 < default_height < 0.012
+    assert min(steady) >= 0.3 and -0.004 < steady_height < 0.005

@@ -128,8 +128,11 @@ class EpisodeSimulator:
                 }
             )
             raw, _, terminated, _, info = env.step(executed)
-            success = bool(info.get("is_success", False))
-            if success or terminated:
+            success = success or bool(info.get("is_success", False))
+            # The task is done once the object lands, but the recording goes on until the fingers are open:
+            # cut there, the hand stopped over the target with the fingers closed would be a state the
+            # demonstrations leave (3 frames of 12) as often as they hold it.
+            if (success and expert.phase is not Phase.OPEN) or (terminated and not success):
                 break
         result = EpisodeResult(
             run.suite, run.task_id, env.task_description, success, len(frames), False, run.init_state, noise_std

@@ -20,6 +20,8 @@ GRIPPER_OPEN, GRIPPER_CLOSED = -1.0, 1.0
 POSITION_GAIN = 10.0
 # OSC_POSE maps a rotation action of 1.0 to 0.5 rad per step; 2.0 saturates beyond half a radian of yaw error.
 YAW_GAIN = 2.0
+# With a minimum place speed (`ExpertSettings.place_min_speed`) the place height counts as reached this close.
+PLACE_HEIGHT_REACHED = 0.005
 # The home pose's fingers close along y; a bowl gripped from another side turns them onto its radius.
 DEFAULT_RIM_ANGLE = np.pi / 2
 COLLISION_GEOMS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # robosuite/LIBERO put collision geoms in group 0
@@ -66,6 +68,13 @@ class ExpertSettings:
     # place point: the object drops the rest. The same slow last centimetres as at the via points, where
     # a policy that creeps down never reaches the state the expert opens in. None uses `position_tolerance`.
     place_tolerance: float | None = None
+    # The way down onto the target never slows below this action (OSC_POSE's units: 0.3 is about 3.5 mm per
+    # step), and the fingers open once the held object is at its place height (and within the place tolerance
+    # horizontally). The proportional approach slows to a creep over its last centimetres and opens where the
+    # 3-D error falls under the tolerance: a policy that learnt the creep from it stops a few millimetres above
+    # that state and never opens. At a steady speed the fingers open at one height, which the hand's height
+    # tells. 0 (default) approaches proportionally all the way.
+    place_min_speed: float = 0.0
     gripper_steps: int = 12
     phase_step_limit: int = 80
 
@@ -139,11 +148,15 @@ class PickPlaceExpert:
             return action
         error = goal - eef
         action[:3] = np.clip(POSITION_GAIN * error, -1.0, 1.0)
+        if self.phase is Phase.DOWN_TO_TARGET and error[2] < 0:
+            action[2] = min(action[2], -self.settings.place_min_speed)
         if self.rim_angle != DEFAULT_RIM_ANGLE:
             action[5] = np.clip(YAW_GAIN * yaw_error(sim_obs["robot0_eef_quat"], self.rim_angle), -1.0, 1.0)
         # With a descent funnel the phases above an end point end once over it; the height follows continuously.
         over_only = self.phase in (Phase.ABOVE_OBJECT, Phase.ABOVE_TARGET) and self.settings.descent_radius > 0
         reached = np.linalg.norm(error[:2] if over_only else error) < self.tolerance()
+        if self.phase is Phase.DOWN_TO_TARGET and self.settings.place_min_speed > 0:
+            reached = error[2] > -PLACE_HEIGHT_REACHED and np.linalg.norm(error[:2]) < self.tolerance()
         if self.phase is not Phase.DONE and (reached or self.steps_in_phase >= self.settings.phase_step_limit):
             self.advance()
         return action
