@@ -21,9 +21,9 @@ from pathlib import Path
 
 import yaml
 
+from lerobot_cotinyvla.atomic_files import replace_atomically
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
-from lerobot_cotinyvla.eval.report import eval_info_file
-from lerobot_cotinyvla.eval.report_files import replace_atomically
+from lerobot_cotinyvla.eval.run_folder import eval_info_file
 from lerobot_cotinyvla.eval.statistics import load_published_results
 
 METADATA_FILE = "task_classification.json"

@@ -47,6 +47,7 @@ from lerobot_cotinyvla.eval.report_axes import (
     plus_margins,
 )
 from lerobot_cotinyvla.eval.report_speed import SpeedPoint, read_forward_profile, speed_points
+from lerobot_cotinyvla.eval.run_folder import RECORDS_FOLDER, eval_info_file
 from lerobot_cotinyvla.eval.statistics import (
     difference_interval,
     load_published_results,
@@ -58,7 +59,6 @@ STANDARD_TRIALS_PER_TASK = 50
 STANDARD_TASKS_PER_SUITE = 10
 BASELINE_EPISODES_PER_SUITE = STANDARD_TRIALS_PER_TASK * STANDARD_TASKS_PER_SUITE
 ALL = "all"  # the suite or task_id of a row that pools a suite's tasks, or a run's suites
-RECORDS_FOLDER = "records"  # beside eval_info.json: where `--env.records_dir` is expected
 RECORD_FIELDS = ("suite", "task_id", "episode", "init_state", "success", "plan", "plan_steps", "chunks")
 
 
@@ -147,10 +147,6 @@ def _joined_records(folder: Path, episodes: list[Episode]) -> tuple[dict, ...]:
             )
         joined.append(record)
     return tuple(joined)
-
-
-def eval_info_file(path: str | Path) -> Path:
-    return Path(path) / "eval_info.json" if Path(path).is_dir() else Path(path)
 
 
 def _task_fields(task: object, where: str) -> tuple[str, int, list[bool]]:

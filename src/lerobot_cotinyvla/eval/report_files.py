@@ -5,11 +5,10 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import secrets
 from dataclasses import asdict
 from pathlib import Path
 
+from lerobot_cotinyvla.atomic_files import replace_atomically
 from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency
 from lerobot_cotinyvla.eval.report import (
     ALL,
@@ -61,19 +60,6 @@ def write_report(report: Report, out: str | Path) -> list[Path]:
     for path, content in zip(paths, contents, strict=True):
         replace_atomically(path, content)
     return paths
-
-
-def replace_atomically(path: Path, content: bytes) -> None:
-    """Written beside ``path`` and renamed over it, so a reader sees the old file or the new one, never half."""
-    staging = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(staging, "xb") as file:
-            file.write(content)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(staging, path)
-    finally:
-        staging.unlink(missing_ok=True)
 
 
 def report_csv(report: Report) -> str:

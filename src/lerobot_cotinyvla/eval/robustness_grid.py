@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_cotinyvla.atomic_files import replace_atomically
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
 from lerobot_cotinyvla.eval.perturbations import AXES, CONTROL, Cell
-from lerobot_cotinyvla.eval.report_files import replace_atomically
 
 SEED = 7
 
