@@ -41,5 +41,5 @@ datasets: $package/../datasets
 assets: $(cd "$assets" && pwd)
 YAML
 LIBERO_CONFIG_PATH="$config" "$venv/bin/python" -c \
-  "from lerobot_cotinyvla.eval.libero_plus import installed_metadata, load_task_metadata; load_task_metadata(installed_metadata()); print('LIBERO-plus ready:', installed_metadata())"
+  "from lerobot_cotinyvla.envs.libero_plus import installed_metadata, load_task_metadata; load_task_metadata(installed_metadata()); print('LIBERO-plus ready:', installed_metadata())"
 echo "run with LIBERO_CONFIG_PATH=$config $venv/bin/lerobot-eval --config_path=configs/env/libero_plus_spatial.yaml ..."

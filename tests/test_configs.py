@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lerobot_cotinyvla.eval.libero_protocol import ENV_TYPE, CoTinyVLALiberoEnv
+from lerobot_cotinyvla.envs.libero_protocol import ENV_TYPE, CoTinyVLALiberoEnv
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -69,8 +69,8 @@ def test_libero_plus_configs_run_every_perturbed_task_once_on_the_papers_budget(
 
 @pytest.mark.parametrize(("suite", "budget"), [("spatial", 220), ("object", 280), ("goal", 300), ("10", 520)])
 def test_robustness_configs_run_every_cell_of_the_offline_suite_on_the_papers_budget(suite, budget):
-    from lerobot_cotinyvla.eval.robustness_suite import ENV_TYPE as ROBUST_ENV_TYPE
-    from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv
+    from lerobot_cotinyvla.envs.robustness_suite import ENV_TYPE as ROBUST_ENV_TYPE
+    from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv
 
     config = yaml.safe_load((CONFIGS / "env" / f"robustness_{suite}.yaml").read_text())
     env = config["env"]

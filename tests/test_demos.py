@@ -97,7 +97,7 @@ def test_lerobot_eval_starts_each_training_init_state_in_its_recorded_scene(tmp_
     from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
 
     from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, prepare_libero
-    from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
+    from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
 
     record_demos(
         tmp_path / "demos",

@@ -15,7 +15,7 @@ import yaml
 from lerobot.envs.configs import LiberoPlusEnv
 from test_report import write_eval_info
 
-from lerobot_cotinyvla.eval.libero_plus import (
+from lerobot_cotinyvla.envs.libero_plus import (
     installed_metadata,
     load_task_metadata,
     merge_shards,

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lerobot_cotinyvla.data.held_out_language import HELD_OUT_VERBS, rewrite_instruction
 from lerobot_cotinyvla.data.paraphrase import VERBS, is_executable, libero_instructions, paraphrase_set, words
-from lerobot_cotinyvla.eval.perturbations import (
+from lerobot_cotinyvla.envs.held_out_language import HELD_OUT_VERBS, rewrite_instruction
+from lerobot_cotinyvla.envs.perturbations import (
     CAMERA_SHIFT_M,
     CAMERA_TURN_DEG,
     CONTROL,

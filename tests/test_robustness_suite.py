@@ -15,13 +15,13 @@ from helpers import run_lerobot_eval
 from rapidfuzz.distance import Levenshtein
 
 from lerobot_cotinyvla.envs.libero import prepare_libero
+from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
+from lerobot_cotinyvla.envs.perturbations import CONTROL, Cell
+from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv, asset_textures
 from lerobot_cotinyvla.eval.episode_records import read_records
-from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
-from lerobot_cotinyvla.eval.perturbations import CONTROL, Cell
 from lerobot_cotinyvla.eval.report import build_report
 from lerobot_cotinyvla.eval.report_axes import AXES, OFFLINE_SUITE, STOCK
 from lerobot_cotinyvla.eval.report_files import report_markdown
-from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv, asset_textures
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
@@ -215,7 +215,7 @@ def test_lerobot_eval_runs_two_axes_and_the_report_tables_them(libero_policy, tm
 
 
 def test_the_picture_grid_shows_each_cells_first_frame_and_never_replaces_a_file(tmp_path):
-    from lerobot_cotinyvla.eval.robustness_grid import cell_frames, write_robustness_grid
+    from lerobot_cotinyvla.envs.robustness_grid import cell_frames, write_robustness_grid
 
     frames = cell_frames("libero_spatial", 0, ("noise",), (2,), size=48)
     assert set(frames) == {CONTROL, Cell("noise", 2)}

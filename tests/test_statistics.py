@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_cotinyvla.envs.libero_plus import AXES
 from lerobot_cotinyvla.eval.statistics import (
     difference_interval,
     load_published_results,
@@ -145,6 +146,11 @@ def test_published_results_are_sourced_and_consistent():
     rates = [ours["success_rate"][s] for s in PUBLISHED["suites"]]
     assert ours["episodes"] == dict.fromkeys(PUBLISHED["suites"], 500)
     assert round(sum(rates) / 4, 1) == ours["success_rate"]["average"] == 97.5
+
+
+def test_every_published_libero_plus_row_has_the_seven_axes_in_the_papers_order():
+    rows = {(m["name"], suite): list(r["axes"]) for m in LIBERO_PLUS.values() for suite, r in m["suites"].items()}
+    assert {key: axes for key, axes in rows.items() if axes != list(AXES)} == {}
 
 
 def test_published_results_ship_as_package_data():

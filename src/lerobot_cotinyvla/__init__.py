@@ -18,8 +18,8 @@ from lerobot_cotinyvla.versions import require_tested_versions  # noqa: E402
 require_tested_versions()
 
 from lerobot_cotinyvla.envs.kitchen import CoTinyVLAKitchenEnv  # noqa: E402
-from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv  # noqa: E402
-from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv  # noqa: E402
+from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv  # noqa: E402
+from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv  # noqa: E402
 from lerobot_cotinyvla.policy import processor_cotinyvla  # noqa: E402, F401  (its steps a checkpoint names)
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 

@@ -292,7 +292,7 @@ def _add_commands(subcommands) -> None:
 
 
 def _robustness_grid(args: argparse.Namespace) -> None:
-    from lerobot_cotinyvla.eval.robustness_grid import write_robustness_grid
+    from lerobot_cotinyvla.envs.robustness_grid import write_robustness_grid
 
     print(write_robustness_grid(args.out, args.suite, args.task_id, args.axes, args.levels, args.size))
 
@@ -304,7 +304,7 @@ def _push(args: argparse.Namespace) -> None:
 
 
 def _libero_plus(args: argparse.Namespace) -> None:
-    from lerobot_cotinyvla.eval.libero_plus import load_task_metadata, merge_shards, write_shard_configs
+    from lerobot_cotinyvla.envs.libero_plus import load_task_metadata, merge_shards, write_shard_configs
 
     metadata = load_task_metadata(args.metadata)
     if args.action == "shards":

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from rapidfuzz.distance import Levenshtein
 
-from lerobot_cotinyvla.errors import InputError
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, leading_verb, suite_instructions
 
 PARAPHRASES_PER_INSTRUCTION = 20
 REGISTER_MARKER_PROBABILITY = 1 / 6
@@ -145,13 +145,6 @@ _RELATION_PATTERN = _phrase_pattern(RELATIONS)
 _SECOND_VERB_PATTERN = _phrase_pattern(SECOND_VERBS)
 
 
-def leading_verb(instruction: str) -> str:
-    for verb in sorted(VERBS, key=len, reverse=True):
-        if instruction.startswith(verb + " "):
-            return verb
-    raise InputError(f"instruction {instruction!r} starts with no verb of the controlled vocabulary {list(VERBS)}")
-
-
 def object_mentions(instruction: str) -> list[str]:
     return [match.group(1) for match in _OBJECT_PATTERN.finditer(instruction)]
 
@@ -210,8 +203,6 @@ def paraphrases_for(instruction: str, seed: int, count: int = PARAPHRASES_PER_IN
 
 def libero_instructions() -> list[str]:
     """The 40 base instructions of LIBERO's four suites, read from the installed LIBERO benchmark."""
-    from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, suite_instructions
-
     return [instruction for suite in LIBERO_SUITES for instruction in suite_instructions(suite)]
 
 

@@ -21,7 +21,7 @@ import yaml
 from lerobot.envs.configs import LiberoEnv as LiberoEnvConfig
 from lerobot.utils.constants import LIBERO_KEY_PIXELS_AGENTVIEW, LIBERO_KEY_PIXELS_EYE_IN_HAND
 
-from lerobot_cotinyvla.errors import InputNotFoundError
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 
 LIBERO_ASSETS_ENV = "COTINYVLA_LIBERO_ASSETS"
 LIBERO_CACHE_ASSETS = Path("~/.cache/libero/assets").expanduser()
@@ -80,6 +80,19 @@ def episode_seed(seed: int, suite: str, task_id: int, episode: int) -> int:
     evaluated on the init states it was trained on sees the scenes it was trained on.
     """
     return int(np.random.SeedSequence([seed, zlib.crc32(suite.encode()), task_id, episode]).generate_state(1)[0])
+
+
+# The verb phrases LIBERO's instructions start with: what a paraphrase (`data/paraphrase.py`) and a held-out
+# rewrite (`held_out_language.py`) replace.
+LIBERO_VERBS = ("pick up", "put", "open", "turn on", "push")
+
+
+def leading_verb(instruction: str) -> str:
+    """The verb phrase of LIBERO_VERBS an instruction starts with."""
+    for verb in sorted(LIBERO_VERBS, key=len, reverse=True):
+        if instruction.startswith(verb + " "):
+            return verb
+    raise InputError(f"instruction {instruction!r} starts with none of LIBERO's verbs {list(LIBERO_VERBS)}")
 
 
 def suite_instructions(suite_name: str) -> list[str]:

@@ -22,8 +22,8 @@ from lerobot.scripts.lerobot_eval import eval_policy_all
 
 from lerobot_cotinyvla.data.demos import success_table
 from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, prepare_libero
+from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.eval.episode_records import read_records
-from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.eval.report import build_report
 from lerobot_cotinyvla.eval.report_files import write_report
 from lerobot_cotinyvla.eval.run_folder import RECORDS_FOLDER

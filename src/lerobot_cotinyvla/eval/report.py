@@ -32,9 +32,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lerobot_cotinyvla.envs.libero import LIBERO_SUITES
+from lerobot_cotinyvla.envs.perturbations import parse_task_group
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, read_records
-from lerobot_cotinyvla.eval.perturbations import parse_task_group
 from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency, reasoning_consistency
 from lerobot_cotinyvla.eval.report_axes import (
     AXES,

@@ -15,14 +15,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from lerobot_cotinyvla.envs.libero_plus import AXES
+from lerobot_cotinyvla.envs.perturbations import STOCK
 from lerobot_cotinyvla.eval.statistics import difference_interval, load_published_results, wilson_interval
 
 if TYPE_CHECKING:  # report imports this module; the types are only for reading
     from lerobot_cotinyvla.eval.report import Episode, EvalRun
 
-AXES = tuple(load_published_results()["libero_plus"]["axes"])  # the paper's column order
 TOTAL = "total"
-STOCK = "stock"  # the offline suite's level 0: the unperturbed task, shared by every axis
 LIBERO_PLUS, OFFLINE_SUITE = "libero_plus", "offline_suite"
 
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from lerobot_cotinyvla.data.held_out_language import rewrite_instruction
 from lerobot_cotinyvla.data.paraphrase import paraphrases_for
+from lerobot_cotinyvla.envs.held_out_language import rewrite_instruction
 from lerobot_cotinyvla.errors import InputError
 
 INTERVENTIONS = {
@@ -99,7 +99,7 @@ class Intervention:
         except KeyError as e:
             raise InputError(
                 f"test_time_intervention=held_out_paraphrase: no held-out verb for the instruction {instruction!r} "
-                "(data/held_out_language.py covers LIBERO's leading verbs)"
+                "(envs/held_out_language.py covers LIBERO's leading verbs)"
             ) from e
 
     def history(self, frames: list[Frame]) -> list[Frame]:

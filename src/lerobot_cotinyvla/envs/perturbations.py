@@ -10,8 +10,8 @@ change five times over (the same camera direction, the same replacement textures
 
 - camera: the third-person camera moved by CAMERA_SHIFT_M x L and turned by CAMERA_TURN_DEG x L about a random axis;
 - robot: each arm joint's initial angle offset by up to JOINT_OFFSET_RAD x L (uniform, one draw per joint);
-- language: a rewrite held out from the 800 training paraphrases (`paraphrase.py`): level 1 changes the verb to one
-  the paraphrases never use, each further level adds a clause, filler words or a preamble sentence;
+- language: a rewrite held out from the 800 training paraphrases (`held_out_language.py`): level 1 changes the verb
+  to one the paraphrases never use, each further level adds a clause, filler words or a preamble sentence;
 - light: every light turned by LIGHT_TURN_DEG x L, its brightness scaled by 1 +- LIGHT_GAIN x L and its colour
   tinted by up to LIGHT_TINT x L per channel;
 - background: every background surface (floor, walls, table: the scene's textured materials that belong to no
@@ -33,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_cotinyvla.envs.libero_plus import AXES, LEVELS
 from lerobot_cotinyvla.errors import InputError
-from lerobot_cotinyvla.eval.report_axes import AXES, STOCK
 
-LEVELS = range(1, 6)
 THIRD_PERSON_CAMERA = "agentview"
+STOCK = "stock"  # level 0: the unperturbed task, shared by every axis (the control arm)
 
 CAMERA_SHIFT_M, CAMERA_TURN_DEG = 0.015, 2.0
 JOINT_OFFSET_RAD = 0.03

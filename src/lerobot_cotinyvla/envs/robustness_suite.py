@@ -28,11 +28,9 @@ import gymnasium as gym
 import numpy as np
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_cotinyvla.data.held_out_language import rewrite_instruction
-from lerobot_cotinyvla.errors import InputError, InputNotFoundError
-from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome
-from lerobot_cotinyvla.eval.libero_protocol import CoTinyVLALiberoEnv, protocol_env_class
-from lerobot_cotinyvla.eval.perturbations import (
+from lerobot_cotinyvla.envs.held_out_language import rewrite_instruction
+from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv, protocol_env_class
+from lerobot_cotinyvla.envs.perturbations import (
     CONTROL,
     THIRD_PERSON_CAMERA,
     Cell,
@@ -46,6 +44,8 @@ from lerobot_cotinyvla.eval.perturbations import (
     retexture,
     shift_objects,
 )
+from lerobot_cotinyvla.errors import InputError, InputNotFoundError
+from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome
 
 ENV_TYPE = "cotinyvla_libero_robust"
 ROBOT_MATERIAL_PREFIXES = ("robot0_", "gripper0_", "mount0_")

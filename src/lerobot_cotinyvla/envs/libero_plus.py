@@ -4,7 +4,7 @@ LIBERO-Plus has 10,030 perturbed tasks over the four suites, one rollout each (t
 A run is split into shards, each a task-id range of one suite that one `lerobot-eval` process (or
 machine) runs from its own config file (`write_shard_configs`); `merge_shards` turns the shards'
 `eval_info.json` files into one run for `cotinyvla report`, which then has per suite, per axis and per
-difficulty level tables (`report_axes.py`). A task missing from the shards, or run by two of them,
+difficulty level tables (`report/axes.py`). A task missing from the shards, or run by two of them,
 stops the merge with the task ids.
 
 The metadata is LIBERO-Plus's `task_classification.json` (per suite, `{id, name, category,
@@ -24,13 +24,24 @@ import yaml
 from lerobot_cotinyvla.atomic_files import replace_atomically
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.eval.run_folder import eval_info_file
-from lerobot_cotinyvla.eval.statistics import load_published_results
 
 METADATA_FILE = "task_classification.json"
 # The paper's budgets per suite (OpenVLA-OFT's caps), as for standard LIBERO.
 EPISODE_LENGTHS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
-AXIS_OF_CATEGORY = {category: axis for axis, category in load_published_results()["libero_plus"]["axes"].items()}
-LEVELS = range(1, 6)
+# LIBERO-Plus's seven perturbation axes (the offline suite and the report use the same), in the paper's column
+# order, each with its category name in the task metadata.
+CATEGORY_OF_AXIS = {
+    "camera": "Camera Viewpoints",
+    "robot": "Robot Initial States",
+    "language": "Language Instructions",
+    "light": "Light Conditions",
+    "background": "Background Textures",
+    "noise": "Sensor Noise",
+    "layout": "Objects Layout",
+}
+AXES = tuple(CATEGORY_OF_AXIS)
+AXIS_OF_CATEGORY = {category: axis for axis, category in CATEGORY_OF_AXIS.items()}
+LEVELS = range(1, 6)  # difficulty levels
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Held-out rewrites of LIBERO instructions: wordings no training paraphrase uses.
 
-The offline robustness suite's language axis (`eval/perturbations.py`) and the `held_out_paraphrase`
+The offline robustness suite's language axis (`perturbations.py`) and the `held_out_paraphrase`
 test-time intervention draw from them, so lexical robustness can be measured beyond the 800 training
-paraphrases (`paraphrase.py`): level 1 changes the leading verb to one the paraphrases never use, each
+paraphrases (`data/paraphrase.py`): level 1 changes the leading verb to one the paraphrases never use, each
 further level adds a clause, filler words or a preamble sentence; the objects, relations and goal are
 untouched.
 """
@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from lerobot_cotinyvla.data.paraphrase import leading_verb
+from lerobot_cotinyvla.envs.libero import leading_verb
 
-# Verbs the training paraphrases never use (`paraphrase.VERBS` holds theirs), per leading verb of LIBERO's tasks.
+# Verbs the training paraphrases never use (`data.paraphrase.VERBS` holds theirs), per leading verb of LIBERO's tasks.
 HELD_OUT_VERBS = {
     "pick up": ("collect", "snatch", "scoop up"),
     "put": ("deposit", "stow", "plant"),

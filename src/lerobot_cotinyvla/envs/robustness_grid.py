@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_cotinyvla.atomic_files import replace_atomically
+from lerobot_cotinyvla.envs.perturbations import AXES, CONTROL, Cell
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
-from lerobot_cotinyvla.eval.perturbations import AXES, CONTROL, Cell
 
 SEED = 7
 
@@ -24,7 +24,7 @@ def cell_frames(
 ) -> dict[Cell, tuple[np.ndarray, str]]:
     """The upright third-person frame and the instruction of episode 0 in the control cell and every (axis, level)."""
     from lerobot_cotinyvla.envs.libero import prepare_libero
-    from lerobot_cotinyvla.eval.robustness_suite import CoTinyVLARobustLiberoEnv
+    from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv
 
     prepare_libero()
     config = CoTinyVLARobustLiberoEnv(
