@@ -37,7 +37,7 @@ for step in $EVAL_AT; do
 import sys
 from pathlib import Path
 
-from lerobot_cotinyvla.eval.closed_loop import evaluate_checkpoint, write_closed_loop_report
+from lerobot_cotinyvla.closed_loop_evaluation import evaluate_checkpoint, write_closed_loop_report
 
 checkpoint, out, episode_length = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 result = evaluate_checkpoint(checkpoint, out, suite="libero_spatial", task_ids=[0, 1], episodes_per_task=2,

@@ -13,11 +13,11 @@ from helpers import PLAN, think_text
 from test_report import write_eval_info
 
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome, EpisodeRecorder, read_records
-from lerobot_cotinyvla.eval.report import build_report
-from lerobot_cotinyvla.eval.report_files import report_json, report_markdown
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection
 from lerobot_cotinyvla.policy.inference.records import STAGES, ChunkRecord, publish_chunk
 from lerobot_cotinyvla.reasoning import GripperState, format_plan
+from lerobot_cotinyvla.report.files import report_json, report_markdown
+from lerobot_cotinyvla.report.report import build_report
 
 OPEN_GAP, CLOSED_GAP = 0.08, 0.01  # metres between the fingers: OPEN and CLOSED by the teacher's thresholds
 

@@ -40,8 +40,9 @@ def test_no_two_sibling_subpackages_import_each_other():
         for a, b in itertools.combinations(dependencies, 2):
             assert not (b in dependencies[a] and a in dependencies[b]), f"{package.name}: {a} and {b} import each other"
     top = sibling_dependencies(PACKAGE_ROOT)
-    assert set(top) == {"bench", "data", "envs", "eval", "policy"}
-    assert top["envs"] == set() and "policy" not in top["data"]  # the data tools and envs stand without the policy
+    assert set(top) == {"bench", "data", "envs", "eval", "policy", "report"}
+    assert top["envs"] == {"eval"}  # the env types write eval's episode records, and need nothing else
+    assert "policy" not in top["data"]  # the data tools stand without the policy
 
 
 def test_every_subpackage_says_what_it_is_and_no_module_is_long():

@@ -17,7 +17,7 @@ import yaml
 from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, episode_seed, make_task_env, policy_observation, prepare_libero
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.eval.episode_records import read_records
-from lerobot_cotinyvla.eval.report import build_report
+from lerobot_cotinyvla.report.report import build_report
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 pytestmark = pytest.mark.skipif(

@@ -22,9 +22,9 @@ from lerobot_cotinyvla.envs.libero_plus import (
     shard_ranges,
     write_shard_configs,
 )
-from lerobot_cotinyvla.eval.report import build_report
-from lerobot_cotinyvla.eval.report_files import LIBERO_PLUS_FILES, report_markdown, write_report
-from lerobot_cotinyvla.eval.statistics import difference_interval, load_published_results
+from lerobot_cotinyvla.report.files import LIBERO_PLUS_FILES, report_markdown, write_report
+from lerobot_cotinyvla.report.report import build_report
+from lerobot_cotinyvla.report.statistics import difference_interval, load_published_results
 
 METADATA = Path(__file__).resolve().parents[2] / "shared" / "reference" / "libero-plus" / "task_classification.json"
 pytestmark = pytest.mark.skipif(not METADATA.is_file(), reason=f"needs LIBERO-Plus's task metadata at {METADATA}")

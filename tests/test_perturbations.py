@@ -9,6 +9,7 @@ from PIL import Image
 
 from lerobot_cotinyvla.data.paraphrase import VERBS, is_executable, libero_instructions, paraphrase_set, words
 from lerobot_cotinyvla.envs.held_out_language import HELD_OUT_VERBS, rewrite_instruction
+from lerobot_cotinyvla.envs.libero_plus import AXES
 from lerobot_cotinyvla.envs.perturbations import (
     CAMERA_SHIFT_M,
     CAMERA_TURN_DEG,
@@ -28,7 +29,6 @@ from lerobot_cotinyvla.envs.perturbations import (
     retexture,
     shift_objects,
 )
-from lerobot_cotinyvla.eval.report_axes import AXES
 
 SCENE = """
 <mujoco>

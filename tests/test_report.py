@@ -15,9 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_cotinyvla.eval.report import build_report, libero_baselines, load_run
-from lerobot_cotinyvla.eval.report_files import REPORT_FILES, write_report
-from lerobot_cotinyvla.eval.statistics import difference_interval, mcnemar_exact, wilson_interval
+from lerobot_cotinyvla.report.files import REPORT_FILES, write_report
+from lerobot_cotinyvla.report.report import build_report, libero_baselines
+from lerobot_cotinyvla.report.runs import load_run
+from lerobot_cotinyvla.report.statistics import difference_interval, mcnemar_exact, wilson_interval
 
 COTINYVLA = str(Path(sys.executable).with_name("cotinyvla"))
 

@@ -15,13 +15,14 @@ from helpers import run_lerobot_eval
 from rapidfuzz.distance import Levenshtein
 
 from lerobot_cotinyvla.envs.libero import prepare_libero
+from lerobot_cotinyvla.envs.libero_plus import AXES
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
-from lerobot_cotinyvla.envs.perturbations import CONTROL, Cell
+from lerobot_cotinyvla.envs.perturbations import CONTROL, STOCK, Cell
 from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv, asset_textures
 from lerobot_cotinyvla.eval.episode_records import read_records
-from lerobot_cotinyvla.eval.report import build_report
-from lerobot_cotinyvla.eval.report_axes import AXES, OFFLINE_SUITE, STOCK
-from lerobot_cotinyvla.eval.report_files import report_markdown
+from lerobot_cotinyvla.report.files import report_markdown
+from lerobot_cotinyvla.report.report import build_report
+from lerobot_cotinyvla.report.runs import OFFLINE_SUITE
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from lerobot_cotinyvla.envs.libero_plus import AXES
-from lerobot_cotinyvla.eval.statistics import (
+from lerobot_cotinyvla.report.statistics import (
     difference_interval,
     load_published_results,
     mcnemar_exact,
@@ -155,4 +155,4 @@ def test_every_published_libero_plus_row_has_the_seven_axes_in_the_papers_order(
 
 def test_published_results_ship_as_package_data():
     pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    assert "eval/published_results.json" in pyproject["tool"]["setuptools"]["package-data"]["lerobot_cotinyvla"]
+    assert "report/published_results.json" in pyproject["tool"]["setuptools"]["package-data"]["lerobot_cotinyvla"]

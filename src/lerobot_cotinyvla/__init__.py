@@ -1,10 +1,12 @@
-"""CoTinyVLA as a LeRobot policy: importing this package registers `--policy.type=cotinyvla`.
+"""CoTinyVLA as a LeRobot policy: importing this package registers `--policy.type=cotinyvla` and its env types.
 
 Subpackages: `policy/` (the LeRobot policy, its network and inference engine), `data/` (expert
-demonstrations, PLAN/THINK annotation, paraphrases, CoT columns), `envs/` (LIBERO set-up and
-`--env.type=cotinyvla_kitchen`, Franka Kitchen sub-tasks), `eval/` (`--env.type=cotinyvla_libero`,
-the paper's evaluation protocol, the robustness suite, records, reports), `bench/` (`cotinyvla
-bench`). `reasoning.py` is the PLAN/THINK schema both the policy and the data tools speak.
+demonstrations, PLAN/THINK annotation, paraphrases, CoT columns), `envs/` (every `--env.type`:
+`cotinyvla_libero`, the paper's protocol, `cotinyvla_libero_robust`, the offline robustness suite,
+`cotinyvla_kitchen`; LIBERO-Plus shards; the LIBERO set-up), `eval/` (what an evaluation env records:
+episode records, THINK videos), `report/` (`cotinyvla report`), `bench/` (`cotinyvla bench`).
+`reasoning.py` is the PLAN/THINK schema both the policy and the data tools speak; `closed_loop_evaluation.py`
+and `quickstart.py` put the rooms together; `cli.py` wires the `cotinyvla` verbs.
 """
 
 import os

@@ -97,8 +97,8 @@ def _quickstart(args: argparse.Namespace) -> None:
 
 
 def _report(args: argparse.Namespace) -> None:
-    from lerobot_cotinyvla.eval.report import build_report
-    from lerobot_cotinyvla.eval.report_files import write_report
+    from lerobot_cotinyvla.report.files import write_report
+    from lerobot_cotinyvla.report.report import build_report
 
     configs = {}
     for item in args.input_config or []:

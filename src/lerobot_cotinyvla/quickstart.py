@@ -19,6 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from lerobot_cotinyvla.closed_loop_evaluation import evaluate_checkpoint, write_closed_loop_report
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.demos import (
     DEFAULT_ACTION_NOISE,
@@ -31,7 +32,6 @@ from lerobot_cotinyvla.data.demos import (
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 from lerobot_cotinyvla.errors import OutputExistsError
-from lerobot_cotinyvla.eval.closed_loop import evaluate_checkpoint, write_closed_loop_report
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
 # The CPU preset: what the quickstart's policy changes from the paper's defaults (which stay the defaults

@@ -1,1 +1,1 @@
-"""Simulator environments: LIBERO set-up and the observations it hands a policy."""
+"""Simulator environments: every `--env.type` this package registers, LIBERO-Plus shards and the LIBERO set-up."""

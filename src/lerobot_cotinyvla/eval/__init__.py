@@ -1,1 +1,1 @@
-"""Evaluation: closed-loop runs in LeRobot's own rollout loop, their statistics, and `cotinyvla report`."""
+"""Around a rollout: the per-episode records and THINK videos an env writes, and the folder lerobot-eval leaves."""

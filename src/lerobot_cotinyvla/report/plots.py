@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import io
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-if TYPE_CHECKING:  # report imports this module; the types are only for reading
-    from lerobot_cotinyvla.eval.report import Baseline, SuccessRow
-    from lerobot_cotinyvla.eval.report_axes import AxisRow, PlusBaseline
-    from lerobot_cotinyvla.eval.report_speed import SpeedPoint
+from lerobot_cotinyvla.envs.libero_plus import AXES
+from lerobot_cotinyvla.envs.perturbations import STOCK
+from lerobot_cotinyvla.report.axes import AxisRow, PlusBaseline
+from lerobot_cotinyvla.report.report import Baseline, SuccessRow
+from lerobot_cotinyvla.report.runs import OFFLINE_SUITE
+from lerobot_cotinyvla.report.speed import SpeedPoint
 
 RUN_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 BASELINE_COLOUR = "lightgray"
@@ -77,8 +79,6 @@ def _png(figure: Figure) -> bytes:
 def axis_radar(rows: list[AxisRow], baselines: list[PlusBaseline]) -> bytes:
     """PNG: per suite, a radar of success % over the seven axes: each run, the paper's CoTinyVLA row and the
     strongest other baseline of the suite (highest total)."""
-    from lerobot_cotinyvla.eval.report_axes import AXES
-
     suites = list(dict.fromkeys(r.suite for r in rows))
     angles = [2 * math.pi * i / len(AXES) for i in range(len(AXES))] + [0.0]
     figure = Figure(figsize=(4.2 * len(suites), 4.4), layout="constrained")
@@ -106,8 +106,6 @@ def axis_radar(rows: list[AxisRow], baselines: list[PlusBaseline]) -> bytes:
 def level_chart(rows: list[AxisRow]) -> bytes:
     """PNG: per benchmark, run and suite, success % against difficulty level, one line per axis (from the stock
     task's level 0 in the offline suite)."""
-    from lerobot_cotinyvla.eval.report_axes import OFFLINE_SUITE, STOCK
-
     panels = list(dict.fromkeys((r.benchmark, r.run, r.suite) for r in rows))
     figure = Figure(figsize=(4.2 * len(panels), 3.4), layout="constrained")
     FigureCanvasAgg(figure)

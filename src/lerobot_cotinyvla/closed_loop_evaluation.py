@@ -24,9 +24,9 @@ from lerobot_cotinyvla.data.demos import success_table
 from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, prepare_libero
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.eval.episode_records import read_records
-from lerobot_cotinyvla.eval.report import build_report
-from lerobot_cotinyvla.eval.report_files import write_report
 from lerobot_cotinyvla.eval.run_folder import RECORDS_FOLDER
+from lerobot_cotinyvla.report.files import write_report
+from lerobot_cotinyvla.report.report import build_report
 
 
 @dataclass

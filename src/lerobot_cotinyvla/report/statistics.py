@@ -106,5 +106,5 @@ def load_published_results() -> dict:
     entry's ``source`` names its table and each baseline's ``citation`` the paper's key (null where the paper's row
     carries none). Suites use LeRobot's names: the paper's Long is ``libero_10``.
     """
-    text = resources.files("lerobot_cotinyvla.eval").joinpath("published_results.json").read_text(encoding="utf-8")
+    text = resources.files("lerobot_cotinyvla.report").joinpath("published_results.json").read_text(encoding="utf-8")
     return json.loads(text)

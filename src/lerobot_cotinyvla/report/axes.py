@@ -1,8 +1,8 @@
 """Perturbed runs in `cotinyvla report`: success per perturbation axis and difficulty level, margins over the paper's
 LIBERO-Plus tables.
 
-A run carries axes when its `eval_info.json` was merged from LIBERO-Plus shards (`libero_plus.merge_shards` tags
-every task with its axis and level), or when it ran the offline robustness suite (`robustness_suite.py`: one task
+A run carries axes when its `eval_info.json` was merged from LIBERO-Plus shards (`envs/libero_plus.py` tags every
+task with its axis and level), or when it ran the offline robustness suite (`envs/robustness_suite.py`: one task
 group per axis and level, and the stock task as level 0). A LIBERO-Plus run's suite totals are compared with the
 published LIBERO-Plus methods, whose success counts the paper reconstructs (Table ``tab:wilson``), so each margin
 has the same unpooled interval as the paper's ``tab:margins``; per-axis rates are printed beside the baselines'
@@ -13,17 +13,13 @@ numbers are not LIBERO-Plus numbers.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from lerobot_cotinyvla.envs.libero_plus import AXES
 from lerobot_cotinyvla.envs.perturbations import STOCK
-from lerobot_cotinyvla.eval.statistics import difference_interval, load_published_results, wilson_interval
-
-if TYPE_CHECKING:  # report imports this module; the types are only for reading
-    from lerobot_cotinyvla.eval.report import Episode, EvalRun
+from lerobot_cotinyvla.report.runs import LIBERO_PLUS, OFFLINE_SUITE, Episode, EvalRun
+from lerobot_cotinyvla.report.statistics import difference_interval, load_published_results, wilson_interval
 
 TOTAL = "total"
-LIBERO_PLUS, OFFLINE_SUITE = "libero_plus", "offline_suite"
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 from lerobot_cotinyvla.atomic_files import replace_atomically
-from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency
-from lerobot_cotinyvla.eval.report import (
+from lerobot_cotinyvla.envs.libero_plus import AXES
+from lerobot_cotinyvla.envs.perturbations import STOCK
+from lerobot_cotinyvla.report.axes import TOTAL, AxisRow, PlusMargin, plus_baselines
+from lerobot_cotinyvla.report.plots import axis_radar, level_chart, speed_chart, success_chart
+from lerobot_cotinyvla.report.reasoning_consistency import ReasoningConsistency
+from lerobot_cotinyvla.report.report import (
     ALL,
     BASELINE_EPISODES_PER_SUITE,
     STANDARD_TASKS_PER_SUITE,
@@ -18,17 +22,7 @@ from lerobot_cotinyvla.eval.report import (
     Report,
     SuccessRow,
 )
-from lerobot_cotinyvla.eval.report_axes import (
-    AXES,
-    LIBERO_PLUS,
-    OFFLINE_SUITE,
-    STOCK,
-    TOTAL,
-    AxisRow,
-    PlusMargin,
-    plus_baselines,
-)
-from lerobot_cotinyvla.eval.report_plots import axis_radar, level_chart, speed_chart, success_chart
+from lerobot_cotinyvla.report.runs import LIBERO_PLUS, OFFLINE_SUITE
 
 REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
 RADAR_FILE, LEVEL_FILE = "axes_radar.png", "success_vs_level.png"
