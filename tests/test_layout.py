@@ -1,23 +1,92 @@
-"""The package reads by concern: sibling subpackages never import each other in a circle."""
+"""The package reads by concern: every env type lives in `envs/`, no module imports itself back through
+others, and sibling subpackages never import each other both ways."""
 
 import ast
 import itertools
 from pathlib import Path
 
+from lerobot.envs.configs import EnvConfig
+
 import lerobot_cotinyvla
 
 PACKAGE_ROOT = Path(lerobot_cotinyvla.__file__).parent
+GYM_REGISTER = {
+    "gym.register",
+    "gymnasium.register",
+    "gym.envs.registration.register",
+    "gymnasium.envs.registration.register",
+}
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE_ROOT).with_suffix("").parts
+    return ".".join(("lerobot_cotinyvla", *(parts[:-1] if parts[-1] == "__init__" else parts)))
+
+
+MODULES = {module_name(path): path for path in PACKAGE_ROOT.rglob("*.py")}
 
 
 def imported_modules(path: Path) -> set[str]:
-    """Every `lerobot_cotinyvla...` module a file imports, at module level or inside functions."""
+    """Every `lerobot_cotinyvla...` module a file imports, at module level, inside functions or for type checking
+    (`from package import module` counts as the module)."""
     names = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module)
+            submodules = {f"{node.module}.{alias.name}" for alias in node.names} & MODULES.keys()
+            names.update(submodules or {node.module})
         elif isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
     return {name for name in names if name.startswith("lerobot_cotinyvla.")}
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Each module of the package and the package's modules it names in an import."""
+    return {name: (imported_modules(path) & MODULES.keys()) - {name} for name, path in MODULES.items()}
+
+
+def reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    """The modules ``start`` imports, directly or through others."""
+    seen, todo = set(), [start]
+    while todo:
+        for module in graph[todo.pop()] - seen:
+            seen.add(module)
+            todo.append(module)
+    return seen
+
+
+def test_every_env_type_is_registered_in_envs():
+    registered = {
+        name: config.__module__
+        for name, config in EnvConfig.get_known_choices().items()
+        if config.__module__.startswith("lerobot_cotinyvla.")
+    }
+    assert set(registered) == {"cotinyvla_libero", "cotinyvla_libero_robust", "cotinyvla_kitchen"}
+    assert {name: m for name, m in registered.items() if not m.startswith("lerobot_cotinyvla.envs.")} == {}
+
+
+def test_env_registrations_are_written_only_under_envs():
+    """`EnvConfig.register_subclass` and Gymnasium's `register`: where a user's `--env.type` or env id comes from."""
+    registering = set()
+    for name, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            called = ast.unparse(node.func) if isinstance(node, ast.Call) else ""
+            if called == "EnvConfig.register_subclass" or called in GYM_REGISTER:
+                registering.add(name)
+    assert registering
+    assert {name for name in registering if not name.startswith("lerobot_cotinyvla.envs.")} == set()
+
+
+def test_no_two_modules_import_each_other():
+    graph = import_graph()
+    pairs = sorted((a, b) for a in graph for b in graph[a] if a < b and a in graph[b])
+    assert not pairs, f"modules that import each other: {pairs}"
+
+
+def test_no_module_imports_itself_through_others():
+    graph = import_graph()
+    reach = {module: reachable(graph, module) for module in graph}
+    circles = {frozenset(m for m in reach[module] if module in reach[m]) for module in graph if module in reach[module]}
+    assert not circles, f"import circles: {[sorted(circle) for circle in circles]}"
 
 
 def sibling_dependencies(package: Path) -> dict[str, set[str]]:
