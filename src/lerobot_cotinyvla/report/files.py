@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import secrets
 from dataclasses import asdict
 from pathlib import Path
 
-from lerobot_cotinyvla.eval.reasoning_consistency import ReasoningConsistency
-from lerobot_cotinyvla.eval.report import (
+from lerobot_cotinyvla.atomic_files import replace_atomically
+from lerobot_cotinyvla.envs.libero_plus import AXES
+from lerobot_cotinyvla.envs.perturbations import STOCK
+from lerobot_cotinyvla.report.axes import TOTAL, AxisRow, PlusMargin, plus_baselines
+from lerobot_cotinyvla.report.plots import axis_radar, level_chart, speed_chart, success_chart
+from lerobot_cotinyvla.report.reasoning_consistency import ReasoningConsistency
+from lerobot_cotinyvla.report.report import (
     ALL,
     BASELINE_EPISODES_PER_SUITE,
     STANDARD_TASKS_PER_SUITE,
@@ -19,17 +22,7 @@ from lerobot_cotinyvla.eval.report import (
     Report,
     SuccessRow,
 )
-from lerobot_cotinyvla.eval.report_axes import (
-    AXES,
-    LIBERO_PLUS,
-    OFFLINE_SUITE,
-    STOCK,
-    TOTAL,
-    AxisRow,
-    PlusMargin,
-    plus_baselines,
-)
-from lerobot_cotinyvla.eval.report_plots import axis_radar, level_chart, speed_chart, success_chart
+from lerobot_cotinyvla.report.runs import LIBERO_PLUS, OFFLINE_SUITE
 
 REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
 RADAR_FILE, LEVEL_FILE = "axes_radar.png", "success_vs_level.png"
@@ -61,19 +54,6 @@ def write_report(report: Report, out: str | Path) -> list[Path]:
     for path, content in zip(paths, contents, strict=True):
         replace_atomically(path, content)
     return paths
-
-
-def replace_atomically(path: Path, content: bytes) -> None:
-    """Written beside ``path`` and renamed over it, so a reader sees the old file or the new one, never half."""
-    staging = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(staging, "xb") as file:
-            file.write(content)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(staging, path)
-    finally:
-        staging.unlink(missing_ok=True)
 
 
 def report_csv(report: Report) -> str:
