@@ -172,9 +172,12 @@ def test_the_no_cot_ablation_swaps_in_the_datasets_paraphrases(make_config, stat
     [
         (
             lambda f: (f * 255).to(torch.uint8),
-            r"observation.images.image: expected float frames in \[0, 1\].*torch.uint8",
+            r"observation.images.image: expected float frames in \[0, 1\].* got dtype torch.uint8 with values in \[\d+, 2\d\d\]",
         ),
-        (lambda f: f * 255, r"observation.images.image: .*got values in \[\d.*, 2\d\d.*\].*divide 0-255 frames by 255"),
+        (
+            lambda f: f * 255,
+            r"observation.images.image: .* got dtype torch.float32 with values in \[\d.*, 2\d\d.*\].*divide by 255",
+        ),
     ],
     ids=["uint8", "float_0_255"],
 )

@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -83,3 +84,18 @@ def test_bench_refuses_to_replace_a_result_file_unless_told(tmp_path):
     assert result_file.read_text() == "committed result\n"
     subprocess.run([*command, "--overwrite"], capture_output=True, text=True, check=True)
     assert "committed result" not in result_file.read_text()
+
+
+def test_bench_writes_under_outputs_by_default_and_leaves_no_scratch_folder(tmp_path):
+    """Run from a checkout, a default bench run writes outputs/bench/, never the committed benchmarks/results/."""
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    command = [COTINYVLA, "bench", "--model", "tiny", "--what", "loop", "--chunks", "2"]
+    subprocess.run(
+        command, capture_output=True, text=True, check=True, cwd=tmp_path, env={**os.environ, "TMPDIR": str(scratch)}
+    )
+    assert sorted(p.name for p in (tmp_path / "outputs" / "bench").iterdir()) == [
+        "tiny_float32_cpu.json",
+        "tiny_float32_cpu.md",
+    ]
+    assert list(scratch.iterdir()) == []  # the tiny backbone it wrote is gone

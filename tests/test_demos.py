@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -141,3 +142,24 @@ def test_a_recorded_episode_goes_on_after_the_bowl_lands_until_the_fingers_are_o
     gripper = np.array([float(action[6]) for action in actions])
     released = int(np.flatnonzero(np.diff(np.sign(gripper)) < 0)[-1]) + 1  # the first frame of the release
     assert len(gripper) - released == settings.gripper_steps and (gripper[released:] < 0).all()
+
+
+def test_the_quickstart_refuses_a_recording_made_for_other_tasks_before_it_trains(tmp_path):
+    """A second quickstart in the same folder with other `--task-ids` must not train on the first one's
+    recording (whose init states it would then split by its own arguments)."""
+    from lerobot_cotinyvla import quickstart
+    from lerobot_cotinyvla.errors import InputError
+
+    recorded = [("libero_spatial", task_id) for task_id in quickstart.QUICKSTART_TASK_IDS]
+    arguments = recording_arguments(
+        recorded, 2, 250, 64, DEFAULT_SEED, False, 2, 0.2, expert=quickstart.QUICKSTART_EXPERT, fast_render=True
+    )
+    (tmp_path / "dataset" / "meta").mkdir(parents=True)
+    (tmp_path / "dataset" / "meta" / "cotinyvla_recording.json").write_text(json.dumps(arguments))
+    with pytest.raises(
+        InputError, match=r"tasks: recorded \[\['libero_spatial', 0\], .*asked \[\['libero_spatial', 1\]\]"
+    ):
+        quickstart.quickstart(
+            tmp_path, task_ids=[1], episodes_per_task=2, max_steps=250, train_steps=10, batch_size=8, eval_max_steps=9
+        )
+    assert not (tmp_path / "train").exists()

@@ -156,7 +156,9 @@ def test_paired_runs_whose_episodes_started_from_different_init_states_are_an_er
         record_episode(recorder, 0, shifted, EPISODE_0, GAPS_0)
         recorder.close()
         runs.append(str(write_eval_info(tmp_path / name, {("libero_spatial", 0): [True]})))
-    with pytest.raises(ValueError, match="different init states.*task 0 episode 0: 0 vs 3"):
+    with pytest.raises(
+        ValueError, match=r"different scenes.*task 0 episode 0: init state 0 seed \S+ vs init state 3 seed"
+    ):
         build_report(runs, paired=(runs[0], runs[1]))
 
 

@@ -46,6 +46,8 @@ def test_training_window_covers_the_control_steps_of_the_evaluation_window(
 
 
 def test_a_truly_subsampled_dataset_says_so_with_dataset_fps(make_config, tmp_path):
+    with pytest.raises(ValueError, match=r"dataset_fps: 15 rows per second is not a whole fraction of the 20 Hz"):
+        make_config(dataset_fps=15)  # a row would span 4/3 control steps: no chunk can be executed as recorded
     with pytest.raises(ValueError, match=r"frame_stride: 1 control step\(s\) is 0.5 rows.*--policy.frame_stride=2"):
         make_config(dataset_fps=10)
     root = build_dataset(tmp_path / "data", episodes=1, frames=ROWS, fps=10)

@@ -191,10 +191,16 @@ def test_lerobot_eval_records_each_episode_on_init_state_k_at_batch_sizes_1_and_
     assert paired.episodes == 4
     tampered = shutil.copytree(runs[3], tmp_path / "tampered")
     lines = [json.loads(line) for line in (tampered / "records" / "episodes.jsonl").read_text().splitlines()]
-    lines[2]["init_state"] += 10
-    (tampered / "records" / "episodes.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
-    with pytest.raises(ValueError, match=r"--paired: 1 episodes start from different init states"):
-        build_report([str(runs[1]), str(tampered)], paired=(str(runs[1]), str(tampered)))
+    same_seed, same_init_state = (
+        r"init state \d+ seed (\d+) vs init state \d+ seed \1\)",
+        r"init state (\d+) seed \d+ vs init state \1 ",
+    )
+    for field, message in (("init_state", same_seed), ("seed", same_init_state)):
+        changed = [dict(line) for line in lines]
+        changed[2][field] += 10
+        (tampered / "records" / "episodes.jsonl").write_text("".join(json.dumps(line) + "\n" for line in changed))
+        with pytest.raises(ValueError, match=rf"--paired: 1 episodes start from different scenes .*: {message}"):
+            build_report([str(runs[1]), str(tampered)], paired=(str(runs[1]), str(tampered)))
     for out in runs.values():
         report = build_report([str(out)])  # joins every record to eval_info.json's success, or raises
         assert len(report.runs[0].records) == 4

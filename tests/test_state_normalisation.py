@@ -3,7 +3,7 @@ in training and in a reloaded checkpoint's evaluation alike."""
 
 import pytest
 import torch
-from helpers import env_observation, raw_training_batch
+from helpers import env_observation, raw_training_batch, training_batch
 from lerobot.processor import PolicyProcessorPipeline
 
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
@@ -47,7 +47,7 @@ def test_state_noise_is_drawn_in_the_states_units_in_training_only(make_config, 
     policy = CoTinyVLAPolicy(config, dataset_meta=meta)
     preprocessor, _ = make_cotinyvla_pre_post_processors(config, meta.stats)
     raw = raw_training_batch(batch_size=256, frames=1)
-    batch = preprocessor(raw)
+    batch = training_batch(policy, preprocessor, raw)
     torch.manual_seed(0)
     inputs, _ = policy.training_streams.build(batch)
     drawn = inputs.state - batch[STATE][:, -1]
@@ -55,7 +55,8 @@ def test_state_noise_is_drawn_in_the_states_units_in_training_only(make_config, 
     torch.testing.assert_close(drawn.std(0), torch.tensor(noise) / divisor, rtol=0.15, atol=0.0)
     # a policy built for evaluation (no dataset metadata) adds none
     evaluated = CoTinyVLAPolicy(config)
-    inputs, _ = evaluated.training_streams.build({**batch, "language_persistent": raw["language_persistent"]})
+    evaluated.training_streams.label_index = policy.training_streams.label_index
+    inputs, _ = evaluated.training_streams.build(batch)
     torch.testing.assert_close(inputs.state, batch[STATE][:, -1])
 
 

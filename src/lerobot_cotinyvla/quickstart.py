@@ -63,8 +63,10 @@ CPU_PRESET = {
 # table's centre), whose expert episodes are the shortest (115-128 steps clean against 188-228 for task 1),
 # so recording and evaluation cost least, and whose policies reached the PLAN's last steps (docs/training.md).
 QUICKSTART_TASK_IDS = (0, 2)
-# The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`): see record_demos.
-QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03)
+# The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`) and goes down onto the
+# target at no less than 0.3 of full speed, opening at the place height (`place_min_speed`): a policy trained
+# on the proportional creep stopped 2-3 mm above the state the expert opened in and never let go.
+QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03, place_min_speed=0.3)
 # Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): 2.6x faster env
 # steps on a CPU, about half of the recording's and the evaluation's minutes.
 FAST_RENDER = True

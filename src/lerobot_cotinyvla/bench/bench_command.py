@@ -44,29 +44,31 @@ def run_bench(args: argparse.Namespace) -> None:
 
     name = args.name or f"{args.model}_{args.dtype}_{args.device}"
     check_report_is_new(Path(args.out), name, args.overwrite)  # before minutes of measuring, not after
-    scratch = tempfile.TemporaryDirectory(prefix="cotinyvla-bench-")  # removed when the command ends
-    backbone = args.backbone or str(write_tiny_backbone(Path(scratch.name) / "tiny-qwen3.5"))
-    if args.threads:
-        import torch
+    with tempfile.TemporaryDirectory(prefix="cotinyvla-bench-") as scratch:  # removed when the command ends
+        backbone = args.backbone or str(write_tiny_backbone(Path(scratch) / "tiny-qwen3.5"))
+        if args.threads:
+            import torch
 
-        torch.set_num_threads(args.threads)
-    report = {"model": args.model, "dtype": args.dtype, "environment": environment()}
-    if "loop" in args.what:
-        policy = bench_policy(args.model, args.dtype, args.device, backbone)
-        report["closed_loop"] = closed_loop_benchmark(policy, chunks=args.chunks, compile_backend=args.compile_backend)
-    if "profile" in args.what:
-        report["forward_profile"] = forward_profile(
-            lambda **kw: bench_policy(args.model, args.dtype, args.device, backbone, **kw)
-        )
-    if "presets" in args.what:
-        from lerobot_cotinyvla.bench.training_presets import training_presets
+            torch.set_num_threads(args.threads)
+        report = {"model": args.model, "dtype": args.dtype, "environment": environment()}
+        if "loop" in args.what:
+            policy = bench_policy(args.model, args.dtype, args.device, backbone)
+            report["closed_loop"] = closed_loop_benchmark(
+                policy, chunks=args.chunks, compile_backend=args.compile_backend
+            )
+        if "profile" in args.what:
+            report["forward_profile"] = forward_profile(
+                lambda **kw: bench_policy(args.model, args.dtype, args.device, backbone, **kw)
+            )
+        if "presets" in args.what:
+            from lerobot_cotinyvla.bench.training_presets import training_presets
 
-        report["training_presets"] = training_presets(backbone, measure=True)
-    if "input" in args.what:
-        from lerobot_cotinyvla.bench.input_pipeline import input_pipeline_benchmark, write_video_dataset
+            report["training_presets"] = training_presets(backbone, measure=True)
+        if "input" in args.what:
+            from lerobot_cotinyvla.bench.input_pipeline import input_pipeline_benchmark, write_video_dataset
 
-        dataset = write_video_dataset(Path(scratch.name) / "video_dataset")
-        report["input_pipeline"] = input_pipeline_benchmark(backbone, dataset, device=args.device)
+            dataset = write_video_dataset(Path(scratch) / "video_dataset")
+            report["input_pipeline"] = input_pipeline_benchmark(backbone, dataset, device=args.device)
     for path in write_report(report, Path(args.out), name, overwrite=args.overwrite):
         print(path)
     print(Path(args.out, f"{name}.md").read_text())

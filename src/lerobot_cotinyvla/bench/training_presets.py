@@ -16,7 +16,7 @@ import sys
 
 import torch
 
-from lerobot_cotinyvla.data.cot_columns import episode_rows
+from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex, episode_rows
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 from lerobot_cotinyvla.reasoning import GripperState, Think
@@ -80,10 +80,10 @@ def training_batch(policy: CoTinyVLAPolicy, batch_size: int) -> dict:
             "episode_index": torch.zeros(batch_size, dtype=torch.long),
         }
     )
-    batch = preprocessor(raw)
+    # As in lerobot-train: the batch holds no language rows, the policy reads its labels by episode.
     think = Think(2, PLAN[1], GripperState.OPEN, "close the gripper on the bowl's rim").format()
-    batch["language_persistent"] = [episode_rows(PLAN, [(0.0, think)], [])] * batch_size
-    return batch
+    policy.training_streams.label_index = CoTLabelIndex({0: episode_rows(PLAN, [(0.0, think)], [])})
+    return preprocessor(raw)
 
 
 def measure_training_step(backbone: str, preset: str, batch_size: int) -> dict:

@@ -9,8 +9,11 @@ Mesa's software rendering of the two cameras).
 
 Noisy repeats (DART, Laskey et al. 2017) give a policy the states off the expert's path that a
 handful of clean demonstrations lack: the arm executes the expert's action plus temporally correlated
-noise on the approach (until the expert first closes the gripper: a push while the fingers close or
-while a bowl hangs from its rim loses the grasp, and the expert then fails), the expert corrects from
+noise on the approach over the object (not on the way down to the grasp: pushed around at the bottom,
+the proportional controller creeps there for tens of steps with the fingers open, 55-60 frames per noisy
+libero_spatial episode against about one in a clean one, and a policy learns to creep there instead of
+closing; nor later: a push while the fingers close or while a bowl hangs from its rim loses the grasp,
+and the expert then fails), the expert corrects from
 wherever the noise took it, and the recorded `action` is the expert's clean action (the label), not the
 executed one.
 """
@@ -113,7 +116,7 @@ class EpisodeSimulator:
             observation = policy_observation(raw, env_preprocessor)
             action = expert.act(privileged_state(simulator, expert.target_name))
             executed = action
-            if noise is not None and expert.phase < Phase.CLOSE:
+            if noise is not None and expert.phase < Phase.DOWN_TO_OBJECT:
                 innovation = noise.normal(0.0, noise_std * np.sqrt(1 - NOISE_CORRELATION**2), 3)
                 drift = NOISE_CORRELATION * drift + innovation
                 executed = action.copy()

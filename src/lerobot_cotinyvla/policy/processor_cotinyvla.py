@@ -99,15 +99,11 @@ class FrameHistoryStep(ProcessorStep):
 def checked_unit_range(key: str, frames: torch.Tensor) -> torch.Tensor:
     """Frames as LeRobot's processors hand them over: floating point in [0, 1]. A uint8 frame or a
     0-255 float (a Python caller's, a robot client's) would otherwise be clamped to an all-white image."""
-    if not frames.is_floating_point():
-        raise InputError(
-            f"{key}: expected float frames in [0, 1] (LeRobot's image convention), got dtype {frames.dtype}"
-        )
     low, high = frames.min().item(), frames.max().item()
-    if low < -UNIT_RANGE_SLACK or high > 1 + UNIT_RANGE_SLACK:
+    if not frames.is_floating_point() or low < -UNIT_RANGE_SLACK or high > 1 + UNIT_RANGE_SLACK:
         raise InputError(
-            f"{key}: expected float frames in [0, 1] (LeRobot's convention), got values in [{low:.3g}, {high:.3g}]"
-            " (divide 0-255 frames by 255)"
+            f"{key}: expected float frames in [0, 1] (LeRobot's image convention), got dtype {frames.dtype} with"
+            f" values in [{low:.3g}, {high:.3g}] (convert 0-255 frames to float and divide by 255)"
         )
     return frames
 

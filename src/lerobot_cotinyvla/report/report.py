@@ -158,16 +158,18 @@ def paired_comparison(reference: EvalRun, intervention: EvalRun) -> PairedCompar
                 "a paired test needs both runs on the same episodes"
             )
     if reference.records and intervention.records:
-        init_states = [
-            {(r["suite"], r["task_id"], r["episode"]): r["init_state"] for r in run.records}
+        # A LIBERO scene is its init state and its seed (the seed places the jointless fixtures).
+        scenes = [
+            {(r["suite"], r["task_id"], r["episode"]): (r["init_state"], r["seed"]) for r in run.records}
             for run in (reference, intervention)
         ]
-        differing = sorted(k for k in init_states[0] if init_states[0][k] != init_states[1][k])
+        differing = sorted(k for k in scenes[0] if scenes[0][k] != scenes[1][k])
         if differing:
             s, t, i = differing[0]
+            (state_a, seed_a), (state_b, seed_b) = scenes[0][differing[0]], scenes[1][differing[0]]
             raise InputError(
-                f"--paired: {len(differing)} episodes start from different init states in the two runs "
-                f"(first: {s} task {t} episode {i}: {init_states[0][differing[0]]} vs {init_states[1][differing[0]]})"
+                f"--paired: {len(differing)} episodes start from different scenes in the two runs (first: {s} task "
+                f"{t} episode {i}: init state {state_a} seed {seed_a} vs init state {state_b} seed {seed_b})"
             )
     b = sum(ref[k] and not other[k] for k in ref)
     c = sum(other[k] and not ref[k] for k in ref)
