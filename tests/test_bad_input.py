@@ -172,7 +172,8 @@ def test_the_no_cot_ablation_swaps_in_the_datasets_paraphrases(make_config, stat
     [
         (
             lambda f: (f * 255).to(torch.uint8),
-            r"observation.images.image: expected float frames in \[0, 1\].* got dtype torch.uint8 with values in \[\d+, 2\d\d\]",
+            r"observation.images.image: expected float frames in \[0, 1\].* got dtype torch.uint8"
+            r" with values in \[\d+, 2\d\d\]",
         ),
         (
             lambda f: f * 255,
