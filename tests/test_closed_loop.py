@@ -4,15 +4,17 @@ The smallest honest setting: one libero_spatial task, the scripted expert's demo
 0 with two DART repeats (recorded and evaluated with the fast renderer), the quickstart's CPU preset and
 labels, then `lerobot-eval` on the paper's protocol config from the same init state, within LeRobot's
 280-step budget for libero_spatial. A policy that replays nothing but what it observes solves it only if
-observations, image orientation, normalisation, chunk order and un-normalisation agree between training
-and evaluation.
+observations, image orientation, normalisation and un-normalisation agree between training and
+evaluation.
 
-Slow, and not passing yet (docs/training.md, "The CPU preset"): with 1500 training steps (16.6 minutes
-beside another training on 2 cores) the THINK runs through the PLAN to step 5, "lower the black bowl
-onto the plate", by env step 104 with the bowl held (a 0.5 cm finger gap), then goes back and forth
-between steps 3 (lift) and 5 until the cap; the fingers never open. Earlier settings (one clean
-demonstration, 400 steps) closed the fingers on nothing and held PLAN step 3 at step 296. It joins the
-default run once a preset passes it within CI's budget; the target is not lowered here.
+It passes (solved in 107 env steps; 8.8 minutes in all, beside another job on 2 cores) with the
+quickstart's expert, which goes down onto the target at no less than 0.3 of full speed and opens at the
+place height (`ExpertSettings.place_min_speed`), and recordings that go on through the release; with the earlier proportional approach the
+policy crept down onto the plate and never opened
+(docs/training.md, "The CPU preset"). Breaks measured on its checkpoint with this test's lerobot-eval
+flags: frames flipped in the preprocessor (image orientation) 0/1, the action un-normalisation removed
+from the saved postprocessor 0/1; the chunk executed in reverse order still solves it (116 steps), so the
+order of 8 actions within a 0.4 s chunk is not what this test guards.
 """
 
 import json
@@ -36,7 +38,6 @@ IMAGE_SIZE = 64
 TASK = 0
 
 
-@pytest.mark.slow
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
     dataset = tmp_path / "dataset"
     demos = record_demos(

@@ -163,3 +163,27 @@ def test_the_quickstart_refuses_a_recording_made_for_other_tasks_before_it_train
             tmp_path, task_ids=[1], episodes_per_task=2, max_steps=250, train_steps=10, batch_size=8, eval_max_steps=9
         )
     assert not (tmp_path / "train").exists()
+
+
+@needs_libero
+def test_noisy_repeats_push_the_arm_over_the_object_but_not_on_the_way_down_to_the_grasp():
+    """The noise ends where the expert starts down to the grasp, several steps before the fingers close:
+    pushed around at the bottom the proportional controller creeps there with the fingers open."""
+    from lerobot_cotinyvla.data.expert_episodes import EpisodeRun, EpisodeSimulator
+
+    simulator = EpisodeSimulator(
+        max_steps=60, image_size=32, seed=DEFAULT_SEED, action_noise=0.2, settings=ExpertSettings(via_tolerance=0.03)
+    )
+    env, _ = simulator.env("libero_spatial", 2)
+    executed = []
+    step = env.step
+    env.step = lambda action: (executed.append(np.array(action)), step(action))[1]
+    try:
+        _, frames = simulator(EpisodeRun("libero_spatial", 2, 0, repeat=1))
+    finally:
+        simulator.close()
+    labels = np.stack([frame["action"] for frame in frames])
+    pushed = np.flatnonzero(np.abs(np.stack(executed) - labels).max(axis=1) > 0)
+    closing = int(np.flatnonzero(labels[:, 6] > 0)[0])
+    assert len(pushed) >= 10 and pushed[0] < 3  # the approach over the object, from its first steps
+    assert pushed[-1] < closing - 5, (pushed[-1], closing)

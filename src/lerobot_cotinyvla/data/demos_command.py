@@ -42,6 +42,12 @@ def add_demos_command(subcommands) -> None:
         "--place-tolerance", type=float, help="LIBERO expert: open the fingers once the object is this close (m)"
     )
     parser.add_argument(
+        "--place-min-speed",
+        type=float,
+        default=0.0,
+        help="LIBERO expert: go down onto the target no slower than this (action units) and open at the place height",
+    )
+    parser.add_argument(
         "--workers", type=int, help="simulator processes recording episodes side by side (default: one per core)"
     )
     parser.add_argument(
@@ -73,7 +79,10 @@ def run_demos(args: argparse.Namespace) -> None:
         noisy_repeats=args.noisy_repeats,
         action_noise=args.action_noise,
         expert=ExpertSettings(
-            descent_radius=args.descent_radius, via_tolerance=args.via_tolerance, place_tolerance=args.place_tolerance
+            descent_radius=args.descent_radius,
+            via_tolerance=args.via_tolerance,
+            place_tolerance=args.place_tolerance,
+            place_min_speed=args.place_min_speed,
         ),
         workers=args.workers,
         fast_render=args.fast_render,
