@@ -9,8 +9,8 @@ evaluation.
 
 It passes (solved in 107 env steps; 8.8 minutes in all, beside another job on 2 cores) with the
 quickstart's expert, which goes down onto the target at no less than 0.3 of full speed and opens at the
-place height (`ExpertSettings.place_min_speed`), and recordings that go on through the release; with the earlier proportional approach the
-policy crept down onto the plate and never opened
+place height (`ExpertSettings.place_min_speed`), and recordings that go on through the release; with the
+earlier proportional approach the policy crept down onto the plate and never opened
 (docs/training.md, "The CPU preset"). Breaks measured on its checkpoint with this test's lerobot-eval
 flags: frames flipped in the preprocessor (image orientation) 0/1, the action un-normalisation removed
 from the saved postprocessor 0/1; the chunk executed in reverse order still solves it (116 steps), so the
