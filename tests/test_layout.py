@@ -143,3 +143,32 @@ def test_each_fact_of_the_libero_layout_is_written_in_one_place():
     modules = {str(p.relative_to(PACKAGE_ROOT)): p for p in PACKAGE_ROOT.rglob("*.py")}
     assert not [name for name, path in modules.items() if string_constants(path) & camera_keys]
     assert {name: n for name, path in modules.items() if (n := suite_lists(path))} == {"envs/libero.py": 1}
+
+
+def finger_gap_formulas(path: Path) -> int:
+    """How many ``x[0] - x[1]`` differences (also through ``float(...)``) a file computes: the Panda's finger gap."""
+
+    def indexed(node: ast.AST) -> tuple[str, int] | None:
+        if isinstance(node, ast.Call) and len(node.args) == 1:
+            node = node.args[0]
+        if isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant):
+            return ast.unparse(node.value), node.slice.value
+        return None
+
+    differences = [n for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.BinOp)]
+    pairs = [(indexed(n.left), indexed(n.right)) for n in differences if isinstance(n.op, ast.Sub)]
+    return sum(a is not None and b is not None and a[0] == b[0] and (a[1], b[1]) == (0, 1) for a, b in pairs)
+
+
+def test_the_finger_gap_and_the_multimodal_token_ids_are_each_written_in_one_place():
+    """`reasoning.panda_finger_gap` is the one finger-gap formula, `policy/backbone.py` the one module that
+    names the backbone config's multimodal token ids (the tiny backbone takes them from there)."""
+    modules = {str(p.relative_to(PACKAGE_ROOT)): p for p in PACKAGE_ROOT.rglob("*.py")}
+    assert {name: n for name, path in modules.items() if (n := finger_gap_formulas(path))} == {"reasoning.py": 1}
+    token_ids = {"image_token_id", "vision_start_token_id", "vision_end_token_id"}
+    naming = [name for name, path in modules.items() if (string_constants(path) | keyword_names(path)) & token_ids]
+    assert naming == ["policy/backbone.py"]
+
+
+def keyword_names(path: Path) -> set[str]:
+    return {n.arg for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, ast.keyword) and n.arg}
