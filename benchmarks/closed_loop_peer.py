@@ -57,13 +57,6 @@ def act_command(dataset: Path, output: Path, steps: list[int]) -> list[str]:
     ]
 
 
-def train_and_time(command: list[str], output: Path, log: Path) -> float:
-    """Runs the training; returns its start time (checkpoint folders' mtimes give the wall time to each)."""
-    started = time.time()
-    run_training(command, log)
-    return started
-
-
 def evaluate_run(name: str, output: Path, started: float, steps: list[int], out: Path, cap: int) -> list[dict]:
     rows = []
     for step in steps:
@@ -108,15 +101,22 @@ def main() -> None:
     args.out.mkdir(parents=True)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     dataset, backbone = args.quickstart / "dataset", args.quickstart / "backbone"
+    cotinyvla, act = args.out / "train_cotinyvla", args.out / "train_act"
+    runs = [
+        (
+            "CoTinyVLA CPU preset",
+            cotinyvla,
+            train_command(
+                backbone, dataset, cotinyvla, max(args.cotinyvla_steps), BATCH_SIZE, IMAGE_SIZE, args.cotinyvla_steps[0]
+            ),
+            args.cotinyvla_steps,
+        ),
+        ("ACT", act, act_command(dataset, act, args.act_steps), args.act_steps),
+    ]
     rows = []
-    for name, steps in (("CoTinyVLA CPU preset", args.cotinyvla_steps), ("ACT", args.act_steps)):
-        output = args.out / ("train_cotinyvla" if name != "ACT" else "train_act")
-        if name == "ACT":
-            command = act_command(dataset, output, steps)
-        else:
-            command = train_command(backbone, dataset, output, max(steps), BATCH_SIZE, IMAGE_SIZE)
-            command = [c if not c.startswith("--save_freq=") else f"--save_freq={steps[0]}" for c in command]
-        started = train_and_time(command, output, args.out / f"{output.name}.log")
+    for name, output, command, steps in runs:
+        started = time.time()  # the checkpoint folders' mtimes give the wall time to each
+        run_training(command, args.out / f"{output.name}.log")
         rows += evaluate_run(name, output, started, steps, args.out, args.eval_max_steps)
     (args.out / "closed_loop_peer.json").write_text(json.dumps(rows, indent=2) + "\n")
     lines = [

@@ -75,8 +75,15 @@ LOG_FREQ = 10  # lerobot-train logs every LOG_FREQ steps
 
 
 def train_command(
-    backbone: Path, dataset: Path, output: Path, steps: int, batch_size: int, model_image_size: int
+    backbone: Path,
+    dataset: Path,
+    output: Path,
+    steps: int,
+    batch_size: int,
+    model_image_size: int,
+    save_freq: int | None = None,
 ) -> list[str]:
+    """The quickstart's lerobot-train command; a checkpoint every ``save_freq`` steps (default: at the end)."""
     lerobot_train = Path(sys.executable).with_name("lerobot-train")
     return [
         str(lerobot_train),
@@ -91,7 +98,7 @@ def train_command(
         f"--dataset.root={dataset}",
         f"--steps={steps}",
         f"--batch_size={batch_size}",
-        f"--save_freq={steps}",
+        f"--save_freq={save_freq or steps}",
         f"--log_freq={LOG_FREQ}",
         "--num_workers=1",  # decoding the frame history overlaps the training step
         "--wandb.enable=false",
