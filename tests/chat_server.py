@@ -19,6 +19,7 @@ class ScriptedTeacher:
         self.requests = 0
         self.prompts: Counter[str] = Counter()
         self.authorization: list[str | None] = []
+        self.conversations: list[str] = []  # the system prompt and the first question of each request
         self.lock = threading.Lock()
 
     def reply(self, body: dict, authorization: str | None) -> tuple[int, str]:
@@ -29,6 +30,7 @@ class ScriptedTeacher:
         text = next(p["text"] for p in body["messages"][1]["content"] if p["type"] == "text")
         with self.lock:
             self.prompts[text.split("Answer")[0] if len(body["messages"]) == 2 else "reask"] += 1
+            self.conversations.append(body["messages"][0]["content"] + "\n" + text)
         fault = self.faults.get(number)
         if fault == "http500":
             return 500, "overloaded"
@@ -47,7 +49,7 @@ class ScriptedTeacher:
             return 200, self.completion(json.dumps({"paraphrases": paraphrases_for(instruction, seed=1)}))
         if "Break the instruction" in text:
             return 200, self.completion('{"plan": ["reach the bowl", "grasp the bowl", "place the bowl"]}')
-        hint = re.search(r"finger gap: (\w+)", text).group(1)
+        hint = re.search(r"according to its opening: (\w+)", text).group(1)
         return 200, self.completion(
             json.dumps({"step": 1, "phase": "reach the bowl", "gripper": hint, "next": "grasp"})
         )

@@ -46,6 +46,7 @@ def build_dataset(
         fps=fps,
         features=libero_like_features(image_size, cameras),
         root=root,
+        robot_type="libero_panda",
         use_videos=False,
     )
     for episode in range(episodes):

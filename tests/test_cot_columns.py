@@ -57,10 +57,17 @@ def test_rule_teacher_labels_every_episode_with_ten_thinks(tmp_path):
     assert [row["timestamp"] for row in thinks] == sorted(row["timestamp"] for row in thinks)
 
 
-def test_a_dataset_without_a_wrist_camera_is_refused(tmp_path):
-    root = build_dataset(tmp_path / "ds", episodes=1, frames=4, with_cot=False, cameras=("observation.images.image",))
-    with pytest.raises(ValueError, match="no wrist camera 'observation.images.image2'"):
-        annotate(root, rule_labeller())
+def test_only_a_teacher_that_reads_frames_needs_the_cameras(tmp_path):
+    """The rule teacher reads no image: one camera (or none) is no reason to refuse; the VLM teacher
+    must know which camera is the third-person one."""
+    from lerobot_cotinyvla.data.annotate import teacher_labeller
+    from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, VisionLanguageTeacher
+
+    root = build_dataset(tmp_path / "ds", episodes=1, frames=4, with_cot=False, cameras=("observation.images.top",))
+    teacher = VisionLanguageTeacher(TeacherEndpoint("http://127.0.0.1:9/v1", "teacher"))
+    with pytest.raises(ValueError, match=r"cannot tell the third-person and wrist cameras apart among \['observation"):
+        teacher_labeller(root, teacher)
+    assert annotate(root, rule_labeller()) == 1
 
 
 def test_unknown_task_strings_are_named(tmp_path):

@@ -19,7 +19,8 @@ from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 from lerobot_cotinyvla.data.demos import expert_task_ids, record_demos
 from lerobot_cotinyvla.data.kitchen_expert import KitchenExpert
 from lerobot_cotinyvla.envs.kitchen import KITCHEN_TASKS, CoTinyVLAKitchenEnv, KitchenTaskEnv, make_kitchen_env
-from lerobot_cotinyvla.reasoning import GripperState, gripper_gap_from_state, gripper_state_from_gap
+from lerobot_cotinyvla.reasoning import GripperState
+from lerobot_cotinyvla.robot_profiles import FRANKA_KITCHEN
 
 MICROWAVE, LIGHT_SWITCH = 0, 1
 SIZE = 48
@@ -109,10 +110,11 @@ def test_the_config_gives_lerobot_eval_nine_dim_features_and_names_bad_fields():
 
 def test_kitchen_gripper_states_read_the_two_finger_openings():
     closed = [0.0] * 7 + [0.002, 0.001]
-    assert gripper_state_from_gap(gripper_gap_from_state([0.0] * 7 + [0.04, 0.04])) is GripperState.OPEN
-    assert gripper_state_from_gap(gripper_gap_from_state(closed)) is GripperState.CLOSED
-    with pytest.raises(ValueError, match="expected 8 values .* or 9"):
-        gripper_gap_from_state([0.0] * 10)
+    assert FRANKA_KITCHEN.gripper_state([0.0] * 7 + [0.04, 0.04]) is GripperState.OPEN
+    assert FRANKA_KITCHEN.gripper_state(closed) is GripperState.CLOSED
+    ten = {"observation.state": {"shape": [10]}, "action": {"names": None}}
+    with pytest.raises(ValueError, match="observation.state: robot profile 'franka_kitchen' expects 9 entries"):
+        FRANKA_KITCHEN.check_features(ten, "kitchen")
 
 
 def test_the_policy_takes_its_state_and_action_sizes_from_the_features(make_config, stats):

@@ -5,10 +5,10 @@ from lerobot_cotinyvla.reasoning import (
     ReasoningFormatError,
     Think,
     format_plan,
-    gripper_state_from_gap,
     parse_plan,
     parse_think,
 )
+from lerobot_cotinyvla.robot_profiles import LIBERO_PANDA
 
 
 def test_think_round_trips_through_its_text():
@@ -42,4 +42,4 @@ def test_plan_lines_must_be_numbered_in_order():
     [(0.08, GripperState.OPEN), (0.05, GripperState.PARTIALLY_CLOSED), (0.01, GripperState.CLOSED)],
 )
 def test_gripper_hint_thresholds(gap, state):
-    assert gripper_state_from_gap(gap) is state
+    assert LIBERO_PANDA.gripper_state_of_opening(gap) is state

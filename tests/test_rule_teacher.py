@@ -3,6 +3,7 @@ import pytest
 
 from lerobot_cotinyvla.data.rule_teacher import grasp_cycles, plan_for, plan_units, think_labels
 from lerobot_cotinyvla.reasoning import parse_plan, parse_think
+from lerobot_cotinyvla.robot_profiles import LIBERO_PANDA
 
 
 def states_with_gap(gaps: list[float]) -> np.ndarray:
@@ -50,12 +51,14 @@ def test_unreadable_instruction_is_named():
 
 def test_grasp_cycles_follow_the_finger_gap():
     gaps = [0.08] * 5 + [0.02] * 10 + [0.08] * 5 + [0.01] * 3
-    assert grasp_cycles(states_with_gap(gaps)) == [(5, 15), (20, 23)]
+    assert grasp_cycles(states_with_gap(gaps), LIBERO_PANDA) == [(5, 15), (20, 23)]
 
 
 def test_think_phases_follow_the_gripper_events():
     gaps = [0.08] * 40 + [0.02] * 40 + [0.08] * 40
-    plan, labels = think_labels("pick up the milk and place it in the basket", states_with_gap(gaps), 20, 8)
+    plan, labels = think_labels(
+        "pick up the milk and place it in the basket", states_with_gap(gaps), LIBERO_PANDA, 20, 8
+    )
     steps = [
         parse_think(text, len(parse_plan("\n".join(f"{i}. {p}" for i, p in enumerate(plan, 1))))) for _, text in labels
     ]
@@ -71,8 +74,8 @@ def test_every_chunk_labels_each_chunk_start_with_the_phase_of_that_frame():
     with the step of its own frame, where 10 per episode leave chunks to reuse an earlier THINK."""
     gaps = [0.08] * 40 + [0.02] * 40 + [0.08] * 40  # 120 frames: 15 chunks of 8
     instruction = "pick up the milk and place it in the basket"
-    _, sparse = think_labels(instruction, states_with_gap(gaps), 20, 8)
-    plan, dense = think_labels(instruction, states_with_gap(gaps), 20, 8, every_chunk=True)
+    _, sparse = think_labels(instruction, states_with_gap(gaps), LIBERO_PANDA, 20, 8)
+    plan, dense = think_labels(instruction, states_with_gap(gaps), LIBERO_PANDA, 20, 8, every_chunk=True)
     assert [round(t * 20) for t, _ in dense] == list(range(0, 120, 8))
     assert len(sparse) == 10 and set(sparse) < set(dense)
     steps = [parse_think(text, len(plan)).step for _, text in dense]

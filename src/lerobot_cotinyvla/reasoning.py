@@ -16,8 +16,6 @@ import enum
 import re
 from dataclasses import dataclass
 
-from lerobot_cotinyvla.errors import InputError
-
 # Control tokens added to the backbone vocabulary. Qwen3.5 already owns `<think>`/`</think>` and its
 # chat template emits an empty think block, so we use `<|...|>` names that no Qwen3.5 tokenizer or
 # template produces; they can therefore never be confused with the backbone's own reasoning markup.
@@ -36,37 +34,9 @@ class GripperState(enum.StrEnum):
     PARTIALLY_CLOSED = "PARTIALLY_CLOSED"
 
 
-# Inter-finger gap (metres) of LIBERO's Panda gripper: the two finger joints of the 8-dim state sit at
-# about +0.04 / -0.04 when fully open. A gap above OPEN_GAP is open, below CLOSED_GAP is closed (an
-# empty grip or a thin rim), anything between is a grip in motion or around a wide object.
-OPEN_GAP_M = 0.070
-CLOSED_GAP_M = 0.030
-
-
-def gripper_state_from_gap(gap_m: float) -> GripperState:
-    """Discretise the inter-finger gap into the THINK vocabulary (the teacher's gripper hint)."""
-    if gap_m >= OPEN_GAP_M:
-        return GripperState.OPEN
-    if gap_m <= CLOSED_GAP_M:
-        return GripperState.CLOSED
-    return GripperState.PARTIALLY_CLOSED
-
-
 def panda_finger_gap(finger_joints) -> float:
     """Gap between the fingers of LIBERO's Panda gripper, whose two finger joints sit at +gap/2 and -gap/2."""
     return float(finger_joints[0]) - float(finger_joints[1])
-
-
-def gripper_gap_from_state(state: list[float] | tuple[float, ...]) -> float:
-    """Gap between the fingers from a state vector: LIBERO's 8 values (eef pos 3, axis-angle 3, finger
-    joints at +gap/2 and -gap/2) or Franka Kitchen's 9 (7 arm joints, then each finger's opening)."""
-    if len(state) == 8:
-        return panda_finger_gap(state[6:8])
-    if len(state) == 9:
-        return float(state[7]) + float(state[8])
-    raise InputError(
-        f"observation.state: expected 8 values (LIBERO layout) or 9 (Franka Kitchen layout), got {len(state)}"
-    )
 
 
 class ReasoningFormatError(ValueError):

@@ -7,17 +7,32 @@ import json
 from pathlib import Path
 
 from lerobot_cotinyvla.errors import InputError
+from lerobot_cotinyvla.robot_profiles import PROFILES, GripperOverride, profile_for_dataset
 
 
 def add_annotate_command(subcommands) -> None:
     parser = subcommands.add_parser("annotate", help="write PLAN/THINK and paraphrase columns into a dataset")
-    parser.add_argument("root", help="LeRobotDataset v3 folder (LIBERO layout)")
+    parser.add_argument("root", help="LeRobotDataset v3 folder")
     parser.add_argument(
         "--teacher",
         choices=["rule", "http"],
         default="rule",
         help="rule: deterministic, offline; http: an OpenAI-compatible VLM endpoint (vLLM, SGLang)",
     )
+    parser.add_argument(
+        "--robot-type",
+        help="the robot's profile (default: meta/info.json's robot_type); one of " + ", ".join(sorted(PROFILES)),
+    )
+    parser.add_argument(
+        "--gripper-index", type=int, help="state entry of the gripper's opening (a robot with no profile)"
+    )
+    parser.add_argument("--gripper-open-at", type=float, help="opening at or above which the gripper is OPEN")
+    parser.add_argument("--gripper-closed-at", type=float, help="opening at or below which the gripper is CLOSED")
+    parser.add_argument(
+        "--third-person-camera",
+        help="camera key the http teacher reads (default: of the dataset's two cameras, the one not named wrist)",
+    )
+    parser.add_argument("--wrist-camera", help="the wrist camera's key (default: the camera named wrist)")
     parser.add_argument("--base-url", help="e.g. http://localhost:8000/v1")
     parser.add_argument("--model", help="served model name, e.g. Qwen/Qwen3.5-35B-A3B")
     parser.add_argument(
@@ -55,11 +70,17 @@ def add_annotate_command(subcommands) -> None:
 
 
 def run_annotate(args: argparse.Namespace) -> None:
-    from lerobot_cotinyvla.data.annotate import annotate, rule_labeller, teacher_labeller
-    from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
-    from lerobot_cotinyvla.envs.kitchen import kitchen_instructions
+    from lerobot_cotinyvla.data.annotate import annotate, dataset_cameras, dataset_info, rule_labeller, teacher_labeller
+    from lerobot_cotinyvla.data.paraphrase import UnparaphrasableError, paraphrases_for
 
     root = Path(args.root)
+    info = dataset_info(root)
+    gripper = GripperOverride(args.gripper_index, args.gripper_open_at, args.gripper_closed_at)
+    robot = profile_for_dataset(info, args.robot_type, gripper)
+    # Only the http teacher reads frames; a camera named for the rule teacher is still checked.
+    camera = None
+    if args.teacher == "http" or args.third_person_camera or args.wrist_camera:
+        camera = dataset_cameras(info["features"], root, args.third_person_camera, args.wrist_camera)[0]
     if args.teacher == "http":
         from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, VisionLanguageTeacher
 
@@ -75,15 +96,18 @@ def run_annotate(args: argparse.Namespace) -> None:
             max_retries=args.retries,
             max_reasks=args.reasks,
         )
-        labeller = teacher_labeller(root, VisionLanguageTeacher(endpoint), args.chunk_size)
+        labeller = teacher_labeller(root, VisionLanguageTeacher(endpoint), args.chunk_size, camera)
     else:
         labeller = rule_labeller(args.chunk_size, every_chunk=args.think_every_chunk)
     if args.paraphrases:
         table = json.loads(Path(args.paraphrases).read_text())["paraphrases"]
-        paraphrases = table.__getitem__
+
+        def paraphrases(task: str) -> list[str]:
+            if task not in table:
+                raise UnparaphrasableError(f"{task!r} is not in {args.paraphrases}")
+            return table[task]
     else:
         paraphrases = None if args.no_paraphrases else (lambda task: paraphrases_for(task, seed=args.seed))
-    known = None if args.no_paraphrases else {*libero_instructions(), *kitchen_instructions()}
     shard = None
     if args.shard:
         try:
@@ -98,7 +122,7 @@ def run_annotate(args: argparse.Namespace) -> None:
         journal_dir=args.journal,
         concurrency=args.concurrency,
         paraphrases=paraphrases,
-        known_instructions=known,
+        robot=robot,
         shard=shard,
         merge_journals=args.merge_journal,
     )

@@ -196,8 +196,12 @@ class CoTLabelIndex:
                     rows_by_episode[episode] = column[row].as_py() or []
         return cls(rows_by_episode)
 
-    def has_paraphrases(self) -> bool:
-        return any(row["style"] == PARAPHRASE_STYLE for rows in self.rows_by_episode.values() for row in rows)
+    def episodes_without_paraphrases(self) -> list[int]:
+        return sorted(
+            episode
+            for episode, rows in self.rows_by_episode.items()
+            if not any(row["style"] == PARAPHRASE_STYLE for row in rows)
+        )
 
     def labels(self, episode_index: int, timestamp: float) -> CoTLabels:
         if episode_index not in self.rows_by_episode:

@@ -42,6 +42,7 @@ from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 from lerobot_cotinyvla.envs.kitchen import ACTION_DIM, KITCHEN_FPS, KITCHEN_SUITE, KITCHEN_TASKS
 from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, THIRD_PERSON_KEY, WRIST_KEY, suite_instructions
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
+from lerobot_cotinyvla.robot_profiles import FRANKA_KITCHEN, LIBERO_PANDA
 
 LIBERO_FPS = 20
 
@@ -207,7 +208,7 @@ def record_demos(
             fps=KITCHEN_FPS if kitchen else LIBERO_FPS,
             features=kitchen_features(image_size) if kitchen else libero_features(image_size),
             root=staging,
-            robot_type="franka_panda",
+            robot_type=(FRANKA_KITCHEN if kitchen else LIBERO_PANDA).robot_type,
             use_videos=False,
         )
         settings = expert or ExpertSettings()

@@ -2,11 +2,13 @@
 paper's Qwen3.5-35B-A3B).
 
 One PLAN per episode from the instruction and the first frame; one THINK per labelled chunk from the
-instruction, the PLAN, the chunk's frame, the 8-dim state and the gripper hint derived from the
-finger gap. Replies are JSON, validated against the schema (the THINK's gripper must agree with the
-hint); an invalid reply is answered with the error and asked again, a bounded number of times.
-Transport errors (timeouts, refused connections, HTTP 429 and 5xx) are retried with exponential
-backoff. The API key is read from an environment variable and never logged.
+instruction, the PLAN, the chunk's frame, the state and the gripper hint derived from the gripper's
+opening. What the prompts say about the robot (what it is, what its state entries are) comes from its
+profile (`robot_profiles.py`): an SO-101's prompts carry nothing of LIBERO's scenes. Replies are JSON,
+validated against the schema (the THINK's gripper must agree with the hint); an invalid reply is
+answered with the error and asked again, a bounded number of times. Transport errors (timeouts, refused
+connections, HTTP 429 and 5xx) are retried with exponential backoff. The API key is read from an
+environment variable and never logged.
 """
 
 from __future__ import annotations
@@ -25,16 +27,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lerobot_cotinyvla.reasoning import GripperState, ReasoningFormatError, Think, format_plan, parse_think
+from lerobot_cotinyvla.robot_profiles import LIBERO_PANDA, RobotProfile
 
 logger = logging.getLogger(__name__)
 
 API_KEY_ENV = "COTINYVLA_TEACHER_API_KEY"
 MAX_SLOT_CHARS = 80
 
-SYSTEM_PROMPT = (
-    "You label demonstrations of a robot arm (Franka Panda, LIBERO tabletop scenes) for a student policy. "
-    "Answer with one JSON object and nothing else."
-)
+
+def system_prompt(robot: RobotProfile) -> str:
+    return (
+        f"You label demonstrations of a robot arm ({robot.description}) for a student policy. "
+        "Answer with one JSON object and nothing else."
+    )
 
 
 class TeacherError(RuntimeError):
@@ -148,7 +153,7 @@ def parse_think_reply(text: str, num_plan_steps: int, gripper_hint: GripperState
     if gripper not in {g.value for g in GripperState}:
         raise ReasoningFormatError(f"'gripper' must be one of {[g.value for g in GripperState]}, got {gripper!r}")
     if gripper != gripper_hint.value:
-        raise ReasoningFormatError(f"'gripper' is {gripper} but the finger gap says {gripper_hint.value}")
+        raise ReasoningFormatError(f"'gripper' is {gripper} but the gripper's opening says {gripper_hint.value}")
     think = Think(step, _slot(reply.get("phase"), "phase"), GripperState(gripper), _slot(reply.get("next"), "next"))
     return parse_think(think.format(), num_plan_steps).format()
 
@@ -173,9 +178,9 @@ class VisionLanguageTeacher:
         self.endpoint = endpoint
         self.client = client or ChatClient(endpoint)
 
-    def ask(self, content: list[dict], parse):
+    def ask(self, content: list[dict], parse, robot: RobotProfile = LIBERO_PANDA):
         """Ask, validate with ``parse``; re-ask with the validation error at most ``max_reasks`` times."""
-        messages = [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": content}]
+        messages = [{"role": "system", "content": system_prompt(robot)}, {"role": "user", "content": content}]
         for attempt in range(self.endpoint.max_reasks + 1):
             reply = self.client.complete(messages)
             try:
@@ -200,12 +205,12 @@ class VisionLanguageTeacher:
             [{"type": "text", "text": text}], lambda reply: parse_paraphrase_reply(reply, instruction, count)
         )
 
-    def plan(self, instruction: str, first_frame: np.ndarray) -> list[str]:
+    def plan(self, instruction: str, first_frame: np.ndarray, robot: RobotProfile = LIBERO_PANDA) -> list[str]:
         text = (
             f"Instruction: {instruction}\nThis is the first camera frame of the episode. Break the instruction "
             'into 3 to 8 ordered, short subgoals. Answer {"plan": ["subgoal 1", "subgoal 2", ...]}.'
         )
-        return self.ask([{"type": "text", "text": text}, image_part(first_frame)], parse_plan_reply)
+        return self.ask([{"type": "text", "text": text}, image_part(first_frame)], parse_plan_reply, robot)
 
     def think(
         self,
@@ -216,16 +221,18 @@ class VisionLanguageTeacher:
         gripper_hint: GripperState,
         chunk: int,
         num_chunks: int,
+        robot: RobotProfile = LIBERO_PANDA,
     ) -> str:
         numbered = "\n".join(f"{i}. {goal}" for i, goal in enumerate(plan, start=1))
         text = (
             f"Instruction: {instruction}\nPlan:\n{numbered}\nThis frame starts action chunk {chunk + 1} of "
-            f"{num_chunks}. Robot state (eef xyz, axis-angle, finger joints): {np.round(state, 4).tolist()}. "
-            f"Gripper according to the finger gap: {gripper_hint.value}.\n"
+            f"{num_chunks}. Robot state ({', '.join(robot.state_names)}): {np.round(state, 4).tolist()}. "
+            f"Gripper according to its opening: {gripper_hint.value}.\n"
             'Answer {"step": <current plan step>, "phase": "<short description of that step>", '
             '"gripper": "OPEN|CLOSED|PARTIALLY_CLOSED", "next": "<short next action>"}.'
         )
         return self.ask(
             [{"type": "text", "text": text}, image_part(frame)],
             lambda reply: parse_think_reply(reply, len(plan), gripper_hint),
+            robot,
         )

@@ -9,6 +9,11 @@ Each paraphrase combines three controlled substitutions (paper, Sec. 3.4):
 Every lexicon entry keeps what identifies its object in the scene (the noun, and the colour, position
 or material that tells it from the other objects), so `is_executable` can check any paraphrase, ours or
 an LLM's, against the base instruction.
+
+An instruction outside LIBERO (a recorded robot's free text, "grab the pink lego brick and put it in
+the box") is paraphrased the same way when it starts with a verb of VERBS: objects outside the
+lexicon are kept word for word, so the paraphrase still names them. One that starts with another
+verb cannot be paraphrased (`UnparaphrasableError`); `cotinyvla annotate` lists those.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from dataclasses import dataclass
 from rapidfuzz.distance import Levenshtein
 
 from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, leading_verb, suite_instructions
+from lerobot_cotinyvla.errors import InputError
 
 PARAPHRASES_PER_INSTRUCTION = 20
 REGISTER_MARKER_PROBABILITY = 1 / 6
@@ -55,6 +61,14 @@ VERBS: dict[str, list[tuple[str, str]]] = {
         ("ignite", "igniting"),
     ],
     "push": [("slide", "sliding"), ("shove", "shoving"), ("nudge", "nudging"), ("move", "moving")],
+    # Pick-and-place verbs of free-text instructions (a recorded robot's tasks).
+    "grab": [("pick up", "picking up"), ("take", "taking"), ("get", "getting"), ("fetch", "fetching")],
+    "take": [("grab", "grabbing"), ("pick up", "picking up"), ("get", "getting"), ("fetch", "fetching")],
+    "pick": [("grab", "grabbing"), ("pick up", "picking up"), ("take", "taking"), ("get", "getting")],
+    "get": [("grab", "grabbing"), ("pick up", "picking up"), ("take", "taking"), ("fetch", "fetching")],
+    "place": [("put", "putting"), ("set", "setting"), ("move", "moving"), ("lay", "laying")],
+    "move": [("put", "putting"), ("place", "placing"), ("transfer", "transferring"), ("carry", "carrying")],
+    "drop": [("put", "putting"), ("place", "placing"), ("set", "setting"), ("lay", "laying")],
 }
 # Phrases after the first clause: second verbs and the pronoun clause.
 SECOND_VERBS: dict[str, list[str]] = {
@@ -145,8 +159,25 @@ _RELATION_PATTERN = _phrase_pattern(RELATIONS)
 _SECOND_VERB_PATTERN = _phrase_pattern(SECOND_VERBS)
 
 
+class UnparaphrasableError(InputError):
+    """The controlled lexicon cannot paraphrase an instruction."""
+
+
+def normalised(instruction: str) -> str:
+    """Lower case, one space between words, no closing full stop (LIBERO's instructions are so already)."""
+    return " ".join(instruction.lower().split()).rstrip(".!")
+
+
+def paraphrase_verb(instruction: str) -> str:
+    """The verb phrase of VERBS a (normalised) instruction starts with."""
+    for verb in sorted(VERBS, key=len, reverse=True):
+        if instruction.startswith(verb + " "):
+            return verb
+    raise UnparaphrasableError(f"{instruction!r} starts with none of the paraphrase lexicon's verbs {sorted(VERBS)}")
+
+
 def object_mentions(instruction: str) -> list[str]:
-    return [match.group(1) for match in _OBJECT_PATTERN.finditer(instruction)]
+    return [match.group(1) for match in _OBJECT_PATTERN.finditer(normalised(instruction))]
 
 
 def is_executable(base: str, paraphrase: str) -> bool:
@@ -169,7 +200,8 @@ def _substitute(pattern: re.Pattern, table: dict[str, list[str]], text: str, rng
 
 def paraphrase_once(instruction: str, rng: random.Random) -> tuple[str, bool]:
     """One paraphrase and whether it carries a register marker."""
-    verb = leading_verb(instruction)
+    instruction = normalised(instruction)
+    verb = paraphrase_verb(instruction)
     rest = instruction[len(verb) + 1 :]
     rest = _substitute(_OBJECT_PATTERN, OBJECTS, rest, rng, keep=KEEP_OBJECT)
     rest = _substitute(_RELATION_PATTERN, RELATIONS, rest, rng, keep=KEEP_RELATION)
@@ -198,7 +230,7 @@ def paraphrases_for(instruction: str, seed: int, count: int = PARAPHRASES_PER_IN
             found.append(candidate)
             if len(found) == count:
                 return found
-    raise RuntimeError(f"only {len(found)} distinct paraphrases of {instruction!r}; extend the lexicon")
+    raise UnparaphrasableError(f"only {len(found)} distinct paraphrases of {instruction!r}; extend the lexicon")
 
 
 def libero_instructions() -> list[str]:

@@ -5,13 +5,16 @@ It stands in for the paper's 35B vision-language teacher where none is served (o
 PLAN: the instruction is split into clauses ("pick up X and place it on Y", "open X and put Y
 inside", "turn on X and put Y on it", "put both A and B in C", ...) and each clause becomes a unit of
 subgoals: pick-and-place (reach, grasp, lift, move above, lower, release), open (reach the handle,
-grasp, pull open, release), close, turn on, push.
+grasp, pull open, release), close, turn on, push. Free-text pick-and-place instructions of a
+recorded robot read the same way: any verb of PICK_VERBS takes the object ("grab the pink lego
+brick, then put it in the box"), case, a closing full stop and "please" are ignored.
 
-THINK: the trajectory's gripper events (closings and re-openings, from the inter-finger gap of the
-8-dim state) give one grasp cycle per unit that grasps. Within a unit, frames before the closing are
-the approach (first half: reach, rest: grasp), frames while holding are spread evenly over the carrying
-subgoals, frames after the re-opening are the release. When the cycles do not match the units (a
-missed grasp, a push without closing the fingers) the episode's time is spread evenly over the PLAN.
+THINK: the trajectory's gripper events (closings and re-openings, from the gripper opening the robot's
+profile reads from the state, `robot_profiles.py`) give one grasp cycle per unit that grasps. Within a
+unit, frames before the closing are the approach (first half: reach, rest: grasp), frames while holding
+are spread evenly over the carrying subgoals, frames after the re-opening are the release. When the
+cycles do not match the units (a missed grasp, a push without closing the fingers) the episode's time is
+spread evenly over the PLAN.
 """
 
 from __future__ import annotations
@@ -23,10 +26,16 @@ import numpy as np
 
 from lerobot_cotinyvla.data.cot_columns import labelled_chunk_starts
 from lerobot_cotinyvla.errors import InputError
-from lerobot_cotinyvla.reasoning import GripperState, Think, gripper_gap_from_state, gripper_state_from_gap
+from lerobot_cotinyvla.reasoning import GripperState, Think
+from lerobot_cotinyvla.robot_profiles import RobotProfile
 
-_CLAUSE_VERBS = ("pick up", "place", "put", "open", "close", "turn on", "push")
-_RELATIONS = ("on top of", "to the front of", "to the right of", "to the left of", "inside", "into", "in", "on")
+# Verbs that take hold of the object a following "put it ..." clause places.
+PICK_VERBS = ("pick up", "grab", "grasp", "take", "pick", "get", "fetch")
+PLACE_VERBS = ("place", "put", "drop", "set", "move")
+_CLAUSE_VERBS = (*PICK_VERBS, *PLACE_VERBS, "open", "close", "turn on", "push")
+_RELATIONS = (
+    "on top of", "to the front of", "to the right of", "to the left of", "inside", "into", "onto", "in", "on", "to",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -36,7 +45,7 @@ class Subgoal:
 
 
 def pick_place(obj: str, relation: str, target: str) -> list[Subgoal]:
-    lowered = "onto" if relation == "on" else ("into" if relation in ("in", "inside", "into") else relation)
+    lowered = "onto" if relation in ("on", "onto") else ("into" if relation in ("in", "inside", "into") else relation)
     # The full description ("black bowl next to the ramekin") picks the object out; once held, its name will do.
     short = re.split(r"\s(?:between|next to|from|on|in)\s", obj)[0]
     return [
@@ -104,10 +113,22 @@ def _split_relation(phrase: str) -> tuple[str, str, str] | None:
     return _strip_article(phrase[: match.start()]), relation, _strip_article(phrase[match.end() :])
 
 
+def normalised(instruction: str) -> str:
+    """Lower case, one space between words, no closing punctuation and no "please"."""
+    text = " ".join(instruction.lower().split()).rstrip(".!")
+    return re.sub(r"^please,?\s+|,?\s+please$", "", text)
+
+
 def clauses(instruction: str) -> list[str]:
-    """Split at ' and ' only where the next word starts a new action ('yellow and white mug' stays)."""
-    verbs = "|".join(re.escape(v) for v in _CLAUSE_VERBS)
-    return [c.strip() for c in re.split(rf"\s+and\s+(?=(?:{verbs})\b)", instruction.strip().lower())]
+    """Split at ' and ', ', ' or ' then ' only where the next word starts a new action ('yellow and white
+    mug' stays)."""
+    verbs = "|".join(re.escape(v) for v in sorted(_CLAUSE_VERBS, key=len, reverse=True))
+    separator = rf"(?:\s+and(?:\s+then)?|,(?:\s+and)?(?:\s+then)?|\s+then)\s+(?=(?:{verbs})\b)"
+    return [c.strip() for c in re.split(separator, normalised(instruction))]
+
+
+def pick_verb(clause: str) -> str | None:
+    return next((verb for verb in PICK_VERBS if clause.startswith(verb + " ")), None)
 
 
 def plan_units(instruction: str) -> list[list[Subgoal]]:
@@ -116,17 +137,18 @@ def plan_units(instruction: str) -> list[list[Subgoal]]:
     held: str | None = None  # object picked up by a "pick up X" clause, placed by "place it ..."
     last_target: str | None = None
     for clause in clauses(instruction):
-        if clause.startswith("pick up "):
-            held = _strip_article(clause.removeprefix("pick up "))
+        verb = pick_verb(clause)
+        if verb is not None:
+            held = _strip_article(clause.removeprefix(verb + " "))
             continue
-        if clause.startswith(("place it ", "put it ")) and held is not None:
+        if clause.startswith(tuple(f"{verb} it " for verb in PLACE_VERBS)) and held is not None:
             split = _split_relation(" " + clause.split(" ", 2)[2])
             if split is None:
                 raise InputError(f"cannot read where to place the object in {clause!r}")
             _, relation, target = split
             units.append(pick_place(held, relation, target))
             held, last_target = None, target
-        elif clause.startswith(("put ", "place ")):
+        elif clause.startswith(tuple(f"{verb} " for verb in PLACE_VERBS)):
             body = clause.split(" ", 1)[1]
             if body.endswith(" inside") and last_target:
                 units.append(pick_place(_strip_article(body.removesuffix(" inside")), "inside", last_target))
@@ -171,9 +193,9 @@ def plan_for(instruction: str) -> list[str]:
     return [subgoal.text for unit in plan_units(instruction) for subgoal in unit]
 
 
-def grasp_cycles(states: np.ndarray) -> list[tuple[int, int]]:
+def grasp_cycles(states: np.ndarray, profile: RobotProfile) -> list[tuple[int, int]]:
     """(closing frame, re-opening frame) of every grasp; an unfinished grasp ends at the last frame."""
-    is_open = [gripper_state_from_gap(gripper_gap_from_state(s)) is GripperState.OPEN for s in states]
+    is_open = [profile.gripper_state(s) is GripperState.OPEN for s in states]
     cycles, start = [], None
     for frame, frame_open in enumerate(is_open):
         if start is None and not frame_open:
@@ -186,11 +208,11 @@ def grasp_cycles(states: np.ndarray) -> list[tuple[int, int]]:
     return cycles
 
 
-def plan_steps(units: list[list[Subgoal]], states: np.ndarray) -> list[int]:
+def plan_steps(units: list[list[Subgoal]], states: np.ndarray, profile: RobotProfile) -> list[int]:
     """1-based PLAN step of every frame."""
     num_frames = len(states)
     total = sum(len(unit) for unit in units)
-    cycles = grasp_cycles(states)
+    cycles = grasp_cycles(states, profile)
     if len(cycles) != len(units) or not all(any(s.kind == "grasp" for s in unit) for unit in units):
         return [min(total, 1 + frame * total // num_frames) for frame in range(num_frames)]
     steps: list[int] = []
@@ -215,17 +237,37 @@ def plan_steps(units: list[list[Subgoal]], states: np.ndarray) -> list[int]:
 
 
 def think_labels(
-    instruction: str, states: np.ndarray, fps: int, chunk_size: int, every_chunk: bool = False
+    instruction: str, states: np.ndarray, profile: RobotProfile, fps: int, chunk_size: int, every_chunk: bool = False
 ) -> tuple[list[str], list[tuple]]:
     """The PLAN and (timestamp, THINK) at 10 uniformly spaced chunk starts of one episode, or at every
     chunk start with ``every_chunk`` (the rule teacher costs nothing per label)."""
     units = plan_units(instruction)
     plan = [subgoal.text for unit in units for subgoal in unit]
-    steps = plan_steps(units, states)
+    steps = plan_steps(units, states, profile)
     labels = []
     for frame in labelled_chunk_starts(len(states), chunk_size, every_chunk):
         step = steps[frame]
-        gripper = gripper_state_from_gap(gripper_gap_from_state(states[frame]))
+        gripper = profile.gripper_state(states[frame])
         next_action = plan[step] if step < len(plan) else "hold still, the task is done"
         labels.append((frame / fps, Think(step, plan[step - 1], gripper, next_action).format()))
     return plan, labels
+
+
+def check_instructions(instructions_by_episode: dict[int, str]) -> None:
+    """Refuse, before any labelling, the episodes whose instruction the parser cannot read."""
+    unreadable = {}
+    for instruction in sorted(set(instructions_by_episode.values())):
+        try:
+            plan_units(instruction)
+        except InputError as e:
+            unreadable[instruction] = str(e)
+    if unreadable:
+        listed = "; ".join(
+            f"episode(s) {[e for e, text in sorted(instructions_by_episode.items()) if text == instruction]}: "
+            f"{instruction!r} ({why})"
+            for instruction, why in unreadable.items()
+        )
+        raise InputError(
+            "the rule teacher reads pick-and-place instructions ('grab the X and put it in the Y') and LIBERO's; "
+            f"it cannot parse {listed}. Label such a dataset with a served VLM: --teacher http"
+        )

@@ -30,7 +30,8 @@ import numpy as np
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection, write_think_video
 from lerobot_cotinyvla.policy.inference.records import ChunkRecord, listen_to_chunks
-from lerobot_cotinyvla.reasoning import ReasoningFormatError, gripper_state_from_gap, parse_plan, parse_think
+from lerobot_cotinyvla.reasoning import ReasoningFormatError, parse_plan, parse_think
+from lerobot_cotinyvla.robot_profiles import LIBERO_PANDA
 
 RECORDS_FILE = "episodes.jsonl"
 VIDEOS_FOLDER = "videos"
@@ -148,7 +149,7 @@ def chunk_entry(chunk: ChunkRecord, plan_steps: int | None, gripper_gap: float) 
         "step": chunk.step,
         "think": chunk.think,
         "think_parsed": parsed,
-        "gripper_measured": gripper_state_from_gap(gripper_gap).value,
+        "gripper_measured": LIBERO_PANDA.gripper_state_of_opening(gripper_gap).value,
         "gripper_gap_m": round(gripper_gap, 5),
         "truncated": chunk.truncated,
         "malformed": chunk.malformed,

@@ -277,10 +277,24 @@ def check_dataset_fits(config: CoTinyVLAConfig, dataset_meta) -> None:
 
 
 def check_paraphrases_exist(config: CoTinyVLAConfig, dataset_meta, label_index: CoTLabelIndex | None) -> None:
-    """A swap probability with nothing to swap in would silently train without augmentation."""
-    if config.paraphrase_prob > 0 and (label_index is None or not label_index.has_paraphrases()):
+    """A swap probability with nothing to swap in would silently train those episodes without augmentation."""
+    if config.paraphrase_prob == 0:
+        return
+    episodes = dataset_meta.episodes
+    every_episode = set(episodes["episode_index"])
+    missing = every_episode if label_index is None else set(label_index.episodes_without_paraphrases())
+    if missing:
+        instructions = sorted(
+            {
+                task
+                for episode, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True)
+                if episode in missing
+                for task in tasks
+            }
+        )
         raise InputError(
             f"paraphrase_prob={config.paraphrase_prob} but dataset {dataset_meta.repo_id} has no paraphrase "
-            "('task_aug') rows to swap in: write them with `cotinyvla annotate` (20 per instruction) or pass "
-            "--policy.paraphrase_prob=0"
+            f"('task_aug') rows to swap in for {len(missing)} episode(s), instruction(s) {instructions}: write them "
+            "with `cotinyvla annotate` (20 per instruction; it lists those its lexicon cannot paraphrase, give "
+            "those with --paraphrases JSON) or pass --policy.paraphrase_prob=0"
         )

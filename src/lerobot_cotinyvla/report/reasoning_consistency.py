@@ -1,7 +1,7 @@
 """The paper's reasoning-consistency figures, from the per-episode records of an evaluation run.
 
 - Gripper agreement: the THINK's Gripper slot against the state measured from the fingers' gap at the
-  chunk's step (`reasoning.gripper_state_from_gap`, the thresholds the teacher's labels use), per
+  chunk's step (`robot_profiles.LIBERO_PANDA`, the thresholds the teacher's labels use), per
   measured state, over the chunks whose THINK parses.
 - Phase regressions: the Phase step index moving backwards from one parsed chunk to the next within
   an episode, over all such transitions (the paper: 51 of 1,552 chunks; 0.8% on Spatial).
