@@ -81,13 +81,13 @@ SO101_CAMERAS = ("observation.images.front", "observation.images.wrist")
 SO101_GRIPPER_OPEN, SO101_GRIPPER_HOLDING = 70.0, 6.0  # gripper.pos, 0 (jaws touching) to 100 (fully open)
 
 
-def so101_features(image_size: int, cameras: tuple[str, ...] = SO101_CAMERAS) -> dict:
+def so101_features(image_size: int, cameras: tuple[str, ...], action_names: list[str]) -> dict:
     features = {
         key: {"dtype": "video", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"]}
         for key in cameras
     }
-    for key in ("observation.state", "action"):
-        features[key] = {"dtype": "float32", "shape": (len(SO101_JOINT_NAMES),), "names": list(SO101_JOINT_NAMES)}
+    features["observation.state"] = {"dtype": "float32", "shape": (6,), "names": list(SO101_JOINT_NAMES)}
+    features["action"] = {"dtype": "float32", "shape": (6,), "names": list(action_names)}
     return features
 
 
@@ -122,6 +122,7 @@ def build_so101_dataset(
     tasks: list[str] = SO101_TASKS,
     robot_type: str | None = "so101_follower",
     cameras: tuple[str, ...] = SO101_CAMERAS,
+    action_names: list[str] = SO101_JOINT_NAMES,
     seed: int = 0,
 ) -> Path:
     """An SO-101-shaped LeRobotDataset v3 as `lerobot-record` leaves it: 30 fps video of the `front` and
@@ -131,7 +132,7 @@ def build_so101_dataset(
     dataset = LeRobotDataset.create(
         repo_id="local/so101_test",
         fps=30,
-        features=so101_features(image_size, cameras),
+        features=so101_features(image_size, cameras, action_names),
         root=root,
         robot_type=robot_type,
         use_videos=True,
