@@ -182,3 +182,14 @@ def test_a_journal_of_another_served_model_is_not_resumed(server, tmp_path):
     with pytest.raises(ValueError, match="holds labels of teacher"):
         annotate(root, other, journal_dir=journal)
     assert annotate(root, first, journal_dir=journal) == 2  # the same teacher resumes it
+
+
+def test_an_so101_datasets_prompts_describe_the_so101_and_nothing_of_libero(server, tmp_path):
+    from datasets_for_tests import build_so101_dataset
+
+    teacher, url = server()
+    root = build_so101_dataset(tmp_path / "so101", episodes=1, frames=16)
+    assert annotate(root, teacher_labeller(root, VisionLanguageTeacher(endpoint(url)))) == 1
+    prompts = "\n".join(teacher.conversations)
+    assert "SO-101" in prompts and "gripper.pos (0 closed-100 open)" in prompts
+    assert not [word for word in ("LIBERO", "Panda", "axis-angle", "finger") if word in prompts]
