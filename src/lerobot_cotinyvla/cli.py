@@ -17,6 +17,7 @@ from lerobot_cotinyvla.envs.libero_plus_command import add_libero_plus_command
 from lerobot_cotinyvla.envs.robustness_grid_command import add_robustness_grid_command
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.push_command import add_push_command
+from lerobot_cotinyvla.policy.serve_command import add_serve_command
 from lerobot_cotinyvla.policy.tiny_backbone_command import add_tiny_backbone_command
 from lerobot_cotinyvla.quickstart_command import add_quickstart_command
 from lerobot_cotinyvla.report.report_command import add_report_command
@@ -30,6 +31,7 @@ VERBS = (
     add_quickstart_command,
     add_report_command,
     add_push_command,
+    add_serve_command,
     add_robustness_grid_command,
     add_libero_plus_command,
 )

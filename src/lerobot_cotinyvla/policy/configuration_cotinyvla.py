@@ -7,6 +7,7 @@ from fractions import Fraction
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.errors import InputError
@@ -124,6 +125,11 @@ class CoTinyVLAConfig(PreTrainedConfig):
         prompt_opens_user_turn: open the stream with Qwen's `<|im_start|>user` turn marker and never
             close it, as version 0.1 did. The stream is not a chat, so it now has no marker; a
             checkpoint saved by 0.1 (its config.json lacks this field) loads with it set to true.
+        state_feature_names / action_feature_names: the names of `observation.state` and `action` in
+            the training dataset, in its order, saved with the checkpoint. lerobot-rollout and LeRobot's
+            policy server map the tensors to a robot's motors by position, so a robot run refuses a
+            robot whose motor names or order differ (`policy/robot_run.py`). None (checkpoints saved
+            before 0.2.1): not checked.
     """
 
     # Action chunking: 8 actions per forward pass, executed open loop.
@@ -161,6 +167,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
     action_dim: int | None = None
     state_std_floor: float = 0.0
     state_noise_std: list[float] | None = None
+    # The dataset's motor names, in its order (LeRobot's `make_policy` fills them; see Other fields).
+    state_feature_names: list[str] | None = None
+    action_feature_names: list[str] | None = None
 
     # Heads.
     proprio_hidden_dim: int = 1024
@@ -329,6 +338,12 @@ class CoTinyVLAConfig(PreTrainedConfig):
 
     def get_scheduler_preset(self) -> WarmupRatioSchedulerConfig:
         return WarmupRatioSchedulerConfig(warmup_ratio=self.scheduler_warmup_ratio, decay=self.scheduler_decay)
+
+    def set_dataset_feature_metadata(self, features: dict) -> None:
+        """Keep the dataset's state and action names: LeRobot's `make_policy` calls this with the dataset's
+        features when it builds a policy to train."""
+        self.state_feature_names = list(features.get(OBS_STATE, {}).get("names") or []) or None
+        self.action_feature_names = list(features.get(ACTION, {}).get("names") or []) or None
 
     def validate_features(self) -> None:
         image_keys = set(self.image_features)

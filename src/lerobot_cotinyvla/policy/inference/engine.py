@@ -220,6 +220,7 @@ class ClosedLoopEngine:
             stage_seconds={name: timer.seconds.get(name, 0.0) for name in STAGES},
             streamed_frame_seconds=episode.streamed_frame_seconds,
             peak_memory_bytes=torch.cuda.max_memory_allocated(self.device) if self.device.type == "cuda" else None,
+            instruction=episode.instruction,
         )
         episode.streamed_frame_seconds = 0.0
         episode.chunks.append(record)

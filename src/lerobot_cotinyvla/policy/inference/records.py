@@ -29,7 +29,8 @@ class ChunkRecord:
     ``forward_passes`` counts the passes made when the chunk was due (PLAN included on the first
     chunk). ``streamed_frame_seconds`` is the frame ingestion done in the steps before the chunk was
     due, while the previous chunk executed. ``step`` is the environment step of the observation the
-    chunk was computed from (0: the first observation of the episode).
+    chunk was computed from (0: the first observation of the episode). ``instruction``: the text the
+    episode prefix, and so the PLAN, was conditioned on (the task, after any test-time intervention).
     """
 
     step: int
@@ -45,6 +46,7 @@ class ChunkRecord:
     stage_seconds: dict[str, float]
     streamed_frame_seconds: float
     peak_memory_bytes: int | None
+    instruction: str | None = None
 
 
 def summarize_chunks(episodes: list[list[ChunkRecord]]) -> dict:
