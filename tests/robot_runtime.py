@@ -40,9 +40,12 @@ TASK = "pick up the red cube and place it in the box"
 CHUNK_LINE = re.compile(r"chunk at step (\d+) \(([\d.]+) s\): instruction (.*?) \| PLAN")
 
 
-def so101_checkpoint(folder: Path, backbone: Path, image_size: int = 64) -> Path:
+def so101_checkpoint(folder: Path, backbone: Path, frames_per_view: int = 1, image_size: int = 64) -> Path:
     """A tiny CoTinyVLA for an SO-101 (6 joints in degrees with the gripper 0-100, `front` / `wrist` cameras at
-    30 fps), saved with its processors and the dataset's motor names, as lerobot-train leaves a checkpoint."""
+    30 fps), saved with its processors and the dataset's motor names, as lerobot-train leaves a checkpoint.
+
+    One frame per view by default: the tests' rollouts then take a few chunks in seconds on a busy CPU (with
+    the paper's 8, every control step feeds a frame pair into the next chunk's stream)."""
     features = {key: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)) for key in CAMERAS}
     features["observation.state"] = PolicyFeature(FeatureType.STATE, (6,))
     config = CoTinyVLAConfig(
@@ -54,6 +57,7 @@ def so101_checkpoint(folder: Path, backbone: Path, image_size: int = 64) -> Path
         third_person_camera=CAMERAS[0],
         wrist_camera=CAMERAS[1],
         image_size=image_size,
+        frames_per_view=frames_per_view,
         env_fps=FPS,
         proprio_hidden_dim=32,
         action_head_hidden_dim=32,

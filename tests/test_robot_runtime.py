@@ -49,21 +49,25 @@ def rollout(so101, tmp_path_factory):
     return result.stdout + result.stderr, robot_record(record)
 
 
-def policy_chunk(checkpoint, positions: list[float]) -> torch.Tensor:
-    """(8, 6): the first chunk the checkpoint computes on this robot observation, unnormalised, as
-    lerobot-rollout's sync engine calls the policy (its processors reloaded with LeRobot's overrides)."""
+def policy_chunk(checkpoint, observed: dict[str, float]) -> dict[str, torch.Tensor]:
+    """Motor name -> its 8 commands in the first chunk the checkpoint computes on this robot observation,
+    called as lerobot-rollout's sync engine calls it (processors reloaded with LeRobot's overrides), with
+    the state and the actions in the checkpoint's own name order."""
     policy = CoTinyVLAPolicy.from_pretrained(checkpoint).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
         pretrained_path=str(checkpoint),
         preprocessor_overrides={"device_processor": {"device": "cpu"}, "rename_observations_processor": {}},
     )
-    frame = {"observation.state": np.array(positions, dtype=np.float32)}
+    state = [observed[name] for name in policy.config.state_feature_names]
+    frame = {"observation.state": np.array(state, dtype=np.float32)}
+    pose = [observed[name] for name in MOTOR_NAMES]
     for key in CAMERAS:
-        frame[key] = render_view(key.rsplit(".", 1)[-1], positions, 64)
+        frame[key] = render_view(key.rsplit(".", 1)[-1], pose, 64)
     with torch.inference_mode():
         batch = preprocessor(prepare_observation_for_inference(frame, torch.device("cpu"), TASK, "kinematic_so101"))
-        return torch.cat([postprocessor(policy.select_action(batch)) for _ in range(8)])
+        chunk = torch.cat([postprocessor(policy.select_action(batch)) for _ in range(8)])
+    return {name: chunk[:, i] for i, name in enumerate(policy.config.action_feature_names)}
 
 
 def test_rollout_logs_every_chunk_with_the_task_its_plan_was_conditioned_on(rollout):
@@ -78,10 +82,16 @@ def test_rollout_sends_the_policys_chunk_to_the_motors_in_their_order(rollout, s
     _, record = rollout
     first_action = next(i for i, entry in enumerate(record) if "action" in entry)
     observed = record[first_action - 1]["observation"]  # what the first chunk was computed from
-    sent = torch.tensor([entry["action"] for entry in record if "action" in entry][:8])
-    expected = policy_chunk(so101[0], observed).to(sent.dtype)
-    assert len({round(float(v), 3) for v in expected[0]}) == len(SO101_MOTORS)  # a swap would show
-    torch.testing.assert_close(sent, expected, atol=1e-3, rtol=1e-4)
+    sent = [entry["action"] for entry in record if "action" in entry][:8]
+    expected = policy_chunk(so101[0], observed)
+    assert len({round(float(commands[0]), 3) for commands in expected.values()}) == len(SO101_MOTORS)  # a swap shows
+    for name, commands in expected.items():
+        torch.testing.assert_close(
+            torch.tensor([action[name] for action in sent], dtype=torch.float64),
+            commands.double(),
+            atol=1e-3,
+            rtol=1e-4,
+        )
 
 
 def test_rollout_refuses_a_robot_whose_motors_are_in_another_order(so101, tmp_path):

@@ -1,8 +1,8 @@
 """An SO-101 without hardware: each action moves the motors toward the commanded positions (at most
 `max_step` per action), and two synthetic cameras, `front` and `wrist`, draw the arm's pose.
 
-Every observation and action is appended to `record_path`, so a test in another process can check what
-reached the motors, in the robot's order, and when.
+Every observation and action is appended to `record_path`, by motor name in the robot's order, so a test in
+another process can check which motor got which command, and when.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 import numpy as np
 from lerobot.robots.robot import Robot
 
-from lerobot_robot_kinematic_so101.config_kinematic_so101 import KinematicSO101Config
+from lerobot_robot_kinematic_so101.config_kinematic_so101 import SO101_MOTORS, KinematicSO101Config
 
 VIEWS = ("front", "wrist")
 
@@ -71,13 +71,18 @@ class KinematicSO101(Robot):
 
     def get_observation(self) -> dict:
         positions = self.positions.tolist()
-        self.write({"observation": positions})
         observation = {f"{motor}.pos": value for motor, value in zip(self.config.motors, positions, strict=True)}
-        return observation | {view: render_view(view, positions, self.config.image_size) for view in VIEWS}
+        self.write({"observation": observation})
+        return observation | {view: render_view(view, self.pose(), self.config.image_size) for view in VIEWS}
+
+    def pose(self) -> list[float]:
+        """The positions in SO-101's motor order, whatever order this robot reports them in: what the cameras see."""
+        by_name = dict(zip(self.config.motors, self.positions.tolist(), strict=True))
+        return [by_name.get(motor, 0.0) for motor in SO101_MOTORS]
 
     def send_action(self, action: dict) -> dict:
         target = np.array([action[f"{motor}.pos"] for motor in self.config.motors])
-        self.write({"action": target.tolist()})
+        self.write({"action": {f"{motor}.pos": action[f"{motor}.pos"] for motor in self.config.motors}})
         step = np.clip(target - self.positions, -self.config.max_step, self.config.max_step)
         self.positions = self.positions + step
         return action
