@@ -86,7 +86,8 @@ def plugin_environment(site: Path) -> dict[str, str]:
     info = site / "lerobot_robot_kinematic_so101-0.1.dist-info"
     info.mkdir(parents=True, exist_ok=True)
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: lerobot_robot_kinematic_so101\nVersion: 0.1\n")
-    paths = [str(site), str(PLUGINS), *os.environ.get("PYTHONPATH", "").split(os.pathsep)]
+    inherited = [str(Path(p).resolve()) for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    paths = [str(site), str(PLUGINS), *inherited]  # absolute: the runs work in their own folders
     return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in paths if p), "HF_HUB_OFFLINE": "1"}
 
 
@@ -117,48 +118,51 @@ def free_port() -> int:
 
 def run_async(checkpoint: Path, record: Path, env: dict, *, actions: int, timeout: float = 300) -> tuple[str, str]:
     """`cotinyvla serve` and LeRobot's robot client on localhost until the robot has taken ``actions``
-    actions; returns the server's and the client's output."""
+    actions; returns the server's and the client's output.
+
+    Their output goes to files: a pipe read only at the end fills up, and a server blocked on its log
+    computes no chunks."""
     port = free_port()
     cwd = record.parent  # both write LeRobot's logs/ folder into their working directory
-    server = subprocess.Popen(
-        [str(BIN / "python"), "-m", "lerobot_cotinyvla.cli", "serve", f"--port={port}", f"--fps={FPS}"],
-        env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    client = None
-    try:
-        wait_for_port(port, server, timeout=120)
-        client = subprocess.Popen(
-            [
-                str(BIN / "python"), "-m", "lerobot.async_inference.robot_client",
-                *robot_flags(record), f"--task={TASK}", f"--server_address=127.0.0.1:{port}",
-                "--policy_type=cotinyvla", f"--pretrained_name_or_path={checkpoint}", "--policy_device=cpu",
-                "--actions_per_chunk=8", "--chunk_size_threshold=0.5", f"--fps={FPS}",
-                "--aggregate_fn_name=latest_only",
-            ],
-            env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    server_log, client_log = cwd / "server.log", cwd / "client.log"
+    with server_log.open("w") as server_out, client_log.open("w") as client_out:
+        server = subprocess.Popen(
+            [str(BIN / "python"), "-m", "lerobot_cotinyvla.cli", "serve", f"--port={port}", f"--fps={FPS}"],
+            env=env, cwd=cwd, stdout=server_out, stderr=subprocess.STDOUT,
         )  # fmt: skip
-        deadline = time.monotonic() + timeout
-        while len(action_times(record)) < actions and client.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.2)
-        client.send_signal(signal.SIGINT)
-        client_output, _ = client.communicate(timeout=30)
-    finally:
-        for process in (client, server):
-            if process is not None and process.poll() is None:
-                process.send_signal(signal.SIGINT)
-                try:
-                    process.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    process.kill()
-        server_output = server.communicate()[0]
-    return server_output, client_output
+        client = None
+        try:
+            wait_for_port(port, server, server_log, timeout=120)
+            client = subprocess.Popen(
+                [
+                    str(BIN / "python"), "-m", "lerobot.async_inference.robot_client",
+                    *robot_flags(record), f"--task={TASK}", f"--server_address=127.0.0.1:{port}",
+                    "--policy_type=cotinyvla", f"--pretrained_name_or_path={checkpoint}", "--policy_device=cpu",
+                    "--actions_per_chunk=8", "--chunk_size_threshold=0.5", f"--fps={FPS}",
+                    "--aggregate_fn_name=latest_only",
+                ],
+                env=env, cwd=cwd, stdout=client_out, stderr=subprocess.STDOUT,
+            )  # fmt: skip
+            deadline = time.monotonic() + timeout
+            while len(action_times(record)) < actions and client.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+        finally:
+            for process in (client, server):
+                if process is not None and process.poll() is None:
+                    process.send_signal(signal.SIGINT)
+                    try:
+                        process.wait(timeout=30)
+                    except subprocess.TimeoutExpired:
+                        process.kill()
+                        process.wait()
+    return server_log.read_text(), client_log.read_text()
 
 
-def wait_for_port(port: int, process: subprocess.Popen, timeout: float) -> None:
+def wait_for_port(port: int, process: subprocess.Popen, log: Path, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if process.poll() is not None:
-            raise RuntimeError(f"the server exited ({process.returncode}): {process.communicate()[0][-3000:]}")
+            raise RuntimeError(f"the server exited ({process.returncode}): {log.read_text()[-3000:]}")
         with socket.socket() as probe:
             if probe.connect_ex(("127.0.0.1", port)) == 0:
                 return
