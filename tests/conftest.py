@@ -18,7 +18,8 @@ _SHARED_ASSETS = Path(__file__).resolve().parents[2] / "shared" / "libero-assets
 if _SHARED_ASSETS.is_dir():
     os.environ.setdefault("COTINYVLA_LIBERO_ASSETS", str(_SHARED_ASSETS))
 
-from datasets_for_tests import build_dataset  # noqa: E402
+from datasets_for_tests import build_dataset, build_so101_dataset  # noqa: E402
+from helpers import run_offline, so101_training_args  # noqa: E402
 
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy  # noqa: E402
@@ -36,6 +37,28 @@ def tiny_backbone(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def dataset_root(tmp_path_factory) -> Path:
     return build_dataset(tmp_path_factory.mktemp("data") / "cot_dataset")
+
+
+@pytest.fixture(scope="session")
+def so101_annotated(tmp_path_factory) -> Path:
+    """The SO-101-shaped recording, annotated by `cotinyvla annotate ROOT` with no flags (the profile
+    comes from its robot_type)."""
+    root = build_so101_dataset(tmp_path_factory.mktemp("so101") / "so101")
+    result = run_offline(str(Path(sys.executable).with_name("cotinyvla")), "annotate", root)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return root
+
+
+@pytest.fixture(scope="session")
+def so101_trained(so101_annotated, tiny_backbone, tmp_path_factory) -> tuple[Path, str]:
+    """`lerobot-train --policy.type=cotinyvla` on that recording, PLAN/THINK in the loss: the checkpoint the
+    robot tests drive the simulated SO-101 with, and the run's output."""
+    run = tmp_path_factory.mktemp("so101_train")
+    lerobot_train = str(Path(sys.executable).with_name("lerobot-train"))
+    result = run_offline(lerobot_train, *so101_training_args(so101_annotated, tiny_backbone, run / "run"), cwd=run)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-4000:]
+    return run / "run" / "checkpoints" / "last" / "pretrained_model", output
 
 
 def policy_features(image_size: int = 64, cameras=(THIRD, WRIST), state_dim: int = 8) -> dict:

@@ -84,6 +84,45 @@ def env_observation(image_size: int = 64, seed: int = 0, task: str = "pick up th
     }
 
 
+def run_offline(program: str, *args, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """A console script of this venv in a fresh process, offline; the caller asserts on its result."""
+    return subprocess.run(
+        [program, *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=900,
+        env=dict(os.environ, HF_HUB_OFFLINE="1"),
+    )
+
+
+def so101_training_args(root: Path, backbone: Path, output_dir: Path, steps: int = 2) -> list[str]:
+    """`lerobot-train` flags for the tests' SO-101 recording: its own camera names, PLAN/THINK and the
+    paraphrase swap left at the paper's defaults; one frame per view and short decoding caps, so a robot
+    run of the checkpoint takes a few chunks in seconds."""
+    from datasets_for_tests import SO101_CAMERAS
+
+    return [
+        *tiny_policy_args(backbone),
+        f"--policy.third_person_camera={SO101_CAMERAS[0]}",
+        f"--policy.wrist_camera={SO101_CAMERAS[1]}",
+        "--policy.frames_per_view=1",
+        "--policy.max_plan_tokens=8",
+        "--policy.max_think_tokens=8",
+        "--policy.max_think_slot_tokens=2",
+        "--policy.push_to_hub=false",
+        "--dataset.repo_id=local/so101_test",
+        f"--dataset.root={root}",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        "--log_freq=1",
+        f"--steps={steps}",
+        f"--save_freq={steps}",
+        f"--output_dir={output_dir}",
+    ]
+
+
 def run_lerobot_eval(flags: list[str], timeout: int = 1800) -> subprocess.CompletedProcess:
     """`lerobot-eval FLAGS` in a fresh process, offline; fails the test with its output's tail on an error."""
     result = subprocess.run(

@@ -4,59 +4,18 @@ with the reasoning in the loss (`docs/own_robot.md`)."""
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-from datasets_for_tests import SO101_CAMERAS, SO101_TASKS, build_so101_dataset
-from helpers import tiny_policy_args
+from datasets_for_tests import SO101_TASKS, build_so101_dataset
+from helpers import run_offline, so101_training_args
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.reasoning import GripperState, parse_plan, parse_think
 
 COTINYVLA = str(Path(sys.executable).with_name("cotinyvla"))
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
-FRONT, WRIST = SO101_CAMERAS
-
-
-def run(program: str, *args, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [program, *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=900,
-        env=dict(os.environ, HF_HUB_OFFLINE="1"),
-    )
-
-
-def so101_training_args(root: Path, backbone: Path, output_dir: Path, steps: int = 2) -> list[str]:
-    return [
-        *tiny_policy_args(backbone),
-        f"--policy.third_person_camera={FRONT}",
-        f"--policy.wrist_camera={WRIST}",
-        "--policy.push_to_hub=false",
-        "--dataset.repo_id=local/so101_test",
-        f"--dataset.root={root}",
-        "--batch_size=2",
-        "--num_workers=0",
-        "--wandb.enable=false",
-        "--log_freq=1",
-        f"--steps={steps}",
-        f"--save_freq={steps}",
-        f"--output_dir={output_dir}",
-    ]
-
-
-@pytest.fixture(scope="module")
-def so101_annotated(tmp_path_factory) -> Path:
-    root = build_so101_dataset(tmp_path_factory.mktemp("so101") / "so101")
-    result = run(COTINYVLA, "annotate", root)  # no flags: the profile comes from robot_type
-    assert result.returncode == 0, result.stderr[-3000:]
-    return root
 
 
 def test_the_so101_profile_gives_thinks_that_follow_its_gripper(so101_annotated):
@@ -82,15 +41,14 @@ def test_the_lexicon_paraphrases_free_text_pick_and_place(so101_annotated):
     assert all("lego brick" in p and "box" in p for p in paraphrases)
 
 
-def test_lerobot_train_keeps_plan_and_think_in_the_loss_on_so101(so101_annotated, tiny_backbone, tmp_path):
-    result = run(LEROBOT_TRAIN, *so101_training_args(so101_annotated, tiny_backbone, tmp_path / "run"), cwd=tmp_path)
-    output = result.stdout + result.stderr
-    assert result.returncode == 0, output[-4000:]
+def test_lerobot_train_keeps_plan_and_think_in_the_loss_on_so101(so101_trained):
+    """The checkpoint of this run is the one tests/test_robot_runtime.py drives the simulated SO-101 with."""
+    checkpoint, output = so101_trained
     ce = [float(v) for v in re.findall(r"reasoning_ce:([0-9.]+)", output)]
     tokens = [int(v) for v in re.findall(r"reasoning_tokens:(\d+)", output)]
     assert len(ce) == 2 and all(value > 0 for value in ce)
     assert len(tokens) == 2 and all(count > 0 for count in tokens)
-    saved = json.loads((tmp_path / "run/checkpoints/last/pretrained_model/config.json").read_text())
+    saved = json.loads((checkpoint / "config.json").read_text())
     assert (saved["use_plan"], saved["use_think"], saved["paraphrase_prob"]) == (True, True, 0.8)
     assert (saved["state_dim"], saved["action_dim"]) == (6, 6)
 
@@ -100,11 +58,11 @@ def test_training_names_the_instructions_the_lexicon_could_not_paraphrase(tmp_pa
     PLAN/THINK, lists the instruction, and lerobot-train with paraphrase_prob > 0 refuses it by name."""
     tasks = [SO101_TASKS[0], "fetch the sponge and drop it in the bin"]
     root = build_so101_dataset(tmp_path / "so101", episodes=2, frames=24, tasks=tasks)
-    annotated = run(COTINYVLA, "annotate", root)
+    annotated = run_offline(COTINYVLA, "annotate", root)
     assert annotated.returncode == 0, annotated.stderr[-3000:]
     assert "no paraphrases for 'fetch the sponge and drop it in the bin' (episode(s) [1])" in annotated.stderr
     assert CoTLabelIndex.from_dataset(root).episodes_without_paraphrases() == [1]
-    result = run(LEROBOT_TRAIN, *so101_training_args(root, tiny_backbone, tmp_path / "run"), cwd=tmp_path)
+    result = run_offline(LEROBOT_TRAIN, *so101_training_args(root, tiny_backbone, tmp_path / "run"), cwd=tmp_path)
     assert result.returncode != 0
     assert re.search(
         r"paraphrase_prob=0.8 but dataset local/so101_test has no paraphrase \('task_aug'\) rows to swap in for "

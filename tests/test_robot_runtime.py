@@ -24,7 +24,6 @@ from robot_runtime import (
     robot_record,
     run_async,
     run_rollout,
-    so101_checkpoint,
 )
 
 from lerobot_cotinyvla.errors import InputError
@@ -35,9 +34,11 @@ pytest.importorskip("grpc", reason="LeRobot's async inference needs grpcio (lero
 
 
 @pytest.fixture(scope="module")
-def so101(tmp_path_factory, tiny_backbone):
-    work = tmp_path_factory.mktemp("so101")
-    return so101_checkpoint(work / "checkpoint", tiny_backbone), plugin_environment(work / "site")
+def so101(so101_trained, tmp_path_factory):
+    """The checkpoint lerobot-train made of the tests' annotated SO-101 recording (PLAN/THINK in the loss),
+    and an environment in which LeRobot finds the kinematic SO-101 plugin."""
+    checkpoint, _ = so101_trained
+    return checkpoint, plugin_environment(tmp_path_factory.mktemp("so101") / "site")
 
 
 @pytest.fixture(scope="module")
