@@ -7,14 +7,26 @@ labels, then `lerobot-eval` on the paper's protocol config from the same init st
 observations, image orientation, normalisation and un-normalisation agree between training and
 evaluation.
 
-It passes (solved in 107 env steps; 8.8 minutes in all, beside another job on 2 cores) with the
-quickstart's expert, which goes down onto the target at no less than 0.3 of full speed and opens at the
-place height (`ExpertSettings.place_min_speed`), and recordings that go on through the release; with the
-earlier proportional approach the policy crept down onto the plate and never opened
+On the machine of its first runs it passed (solved in 107 env steps; 8.8 minutes in all, beside another job
+on 2 cores) with the quickstart's expert, which goes down onto the target at no less than 0.3 of full speed
+and opens at the place height (`ExpertSettings.place_min_speed`), and recordings that go on through the
+release; with the earlier proportional approach the policy crept down onto the plate and never opened
 (docs/training.md, "The CPU preset"). Breaks measured on its checkpoint with this test's lerobot-eval
 flags: frames flipped in the preprocessor (image orientation) 0/1, the action un-normalisation removed
-from the saved postprocessor 0/1; the chunk executed in reverse order still solves it (116 steps), so the
-order of 8 actions within a 0.4 s chunk is not what this test guards.
+from the saved postprocessor 0/1. The chunk executed in reverse order still solves the episode (116
+steps): the order of 8 actions within 0.4 s does not decide it. So the test also feeds the clean
+demonstration's observations to the saved policy, step by step through `select_action` as lerobot-eval
+does, and asserts that the actions it executes follow the demonstrated order: each executed chunk is
+closer to the recorded actions of its steps than the same chunk reversed (on a 1500-step checkpoint: mean
+L1 0.035 in order against 0.059 reversed; with `next_actions` queueing each chunk reversed, 0.059 against
+0.035, and the test fails).
+
+It is marked slow, out of the default run, because its outcome depends on the machine: on a 2-core AMD
+EPYC (no AVX-512) the same commit, recording and labels trained to a checkpoint (the loss curve the same
+to three decimals for the first 80 steps, then drifting with the kernels' rounding) that closed its
+fingers on nothing at env step 32 and failed, 0/1, with this commit's code and with the previous one's.
+One training run from one demonstration is not a margin a CI gate can rest on; docs/training.md has the
+runs.
 """
 
 import json
@@ -22,20 +34,45 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
 from helpers import run_lerobot_eval
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.demos import record_demos
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
 from lerobot_cotinyvla.quickstart import QUICKSTART_EXPERT, run_training, train_command
 
-pytestmark = pytest.mark.skipif(
-    "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
-)
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
+    ),
+]
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TRAINING_STEPS = 1500
 IMAGE_SIZE = 64
 TASK = 0
+
+
+def executed_on_the_demonstration(checkpoint: Path, dataset: Path) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """The actions the saved policy executes fed episode 0's recorded observations one env step at a time
+    (loaded and called as lerobot-eval does), the recorded actions, and the steps each chunk is executed."""
+    config = PreTrainedConfig.from_pretrained(checkpoint)
+    config.device = "cpu"
+    policy = get_policy_class(config.type).from_pretrained(checkpoint, config=config).eval()
+    preprocessor, postprocessor = make_pre_post_processors(config, pretrained_path=str(checkpoint))
+    demonstration = LeRobotDataset("local/closed_loop", root=dataset, episodes=[0])
+    executed, recorded = [], []
+    with torch.no_grad():
+        for index in range(len(demonstration)):
+            frame = demonstration[index]
+            observation = {key: frame[key][None] for key in config.input_features}
+            executed.append(postprocessor(policy.select_action(preprocessor({**observation, "task": [frame["task"]]}))))
+            recorded.append(frame["action"])
+    return torch.cat(executed), torch.stack(recorded), config.n_action_steps
 
 
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
@@ -72,6 +109,13 @@ def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(t
         "--eval.n_episodes=1",
         f"--output_dir={tmp_path / 'eval'}",
     ]
+    executed, recorded, steps_per_chunk = executed_on_the_demonstration(
+        train / "checkpoints" / "last" / "pretrained_model", dataset
+    )
+    chunks = len(executed) // steps_per_chunk * steps_per_chunk
+    in_order = (executed[:chunks] - recorded[:chunks]).abs().mean()
+    reversed_chunks = executed[:chunks].reshape(-1, steps_per_chunk, 7).flip(1).reshape(chunks, 7)
+    assert in_order < (reversed_chunks - recorded[:chunks]).abs().mean(), "the chunk is executed out of order"
     run_lerobot_eval(flags, timeout=900)
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     (record,) = [json.loads(line) for line in (tmp_path / "eval" / "records" / "episodes.jsonl").open()]
