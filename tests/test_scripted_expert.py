@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from lerobot_cotinyvla.data.expert_episodes import privileged_state
-from lerobot_cotinyvla.data.scripted_expert import ExpertSettings, Phase, PickPlaceExpert, yaw_error
+from lerobot_cotinyvla.data.scripted_expert import (
+    GRIPPER_CLOSED,
+    GRIPPER_OPEN,
+    PLACE_HEIGHT_REACHED,
+    ExpertSettings,
+    Phase,
+    PickPlaceExpert,
+    yaw_error,
+)
 from lerobot_cotinyvla.envs.libero import make_task_env
+from lerobot_cotinyvla.quickstart import QUICKSTART_EXPERT
 
 needs_libero = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
@@ -170,3 +179,25 @@ def test_a_minimum_place_speed_lowers_the_bowl_to_its_place_height_without_the_p
     steady, steady_height = lower_onto_the_plate(ExpertSettings(place_min_speed=0.3))
     assert sum(speed < 0.3 for speed in creep) >= 5 and 0.008 < default_height < 0.012
     assert min(steady) >= 0.3 and -0.004 < steady_height < 0.005
+
+
+def test_a_place_hold_stands_still_with_the_fingers_closed_then_opens_within_the_place_tolerance():
+    """The quickstart's expert at its place height, 2 cm off the place point horizontally (the bowl keeps its
+    x here): within the 3 cm place tolerance it stands still for its 4 hold steps with the fingers closed,
+    then opens."""
+    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", QUICKSTART_EXPERT)
+    expert.phase = Phase.DOWN_TO_TARGET
+    plate = np.array([0.2, 0.0, 0.9])
+    place = plate + [0.0, 0.0, expert.place_height]
+    bowl = place + [0.02, 0.0, 0.1]
+    actions = []
+    while expert.phase is not Phase.DONE and len(actions) < QUICKSTART_EXPERT.phase_step_limit:
+        actions.append(expert.act({"akita_black_bowl_1_pos": bowl, "plate_1_pos": plate, "robot0_eef_pos": bowl}))
+        bowl = bowl + [0.0, 0.0, 0.012 * actions[-1][2]]
+    gripper = [float(action[6]) for action in actions]
+    assert GRIPPER_OPEN in gripper, "the fingers never opened"
+    opened = gripper.index(GRIPPER_OPEN)
+    held = actions[opened - QUICKSTART_EXPERT.place_hold_steps : opened]
+    assert all(not action[:3].any() and action[6] == GRIPPER_CLOSED for action in held)
+    assert actions[opened - QUICKSTART_EXPERT.place_hold_steps - 1][:3].any()  # it moved up to the hold
+    assert abs(bowl[2] - place[2]) < PLACE_HEIGHT_REACHED + 0.004

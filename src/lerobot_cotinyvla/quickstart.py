@@ -63,10 +63,12 @@ CPU_PRESET = {
 # table's centre), whose expert episodes are the shortest (115-128 steps clean against 188-228 for task 1),
 # so recording and evaluation cost least, and whose policies reached the PLAN's last steps (docs/training.md).
 QUICKSTART_TASK_IDS = (0, 2)
-# The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`) and goes down onto the
-# target at no less than 0.3 of full speed, opening at the place height (`place_min_speed`): a policy trained
-# on the proportional creep stopped 2-3 mm above the state the expert opened in and never let go.
-QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03, place_min_speed=0.3)
+# The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`), goes down onto the target at
+# no less than 0.3 of full speed (`place_min_speed`), and at the place height, anywhere within 3 cm of the place
+# point (`place_tolerance`), stands still for 4 steps before it opens (`place_hold_steps`). A policy trained on the
+# proportional creep stopped 2-3 mm above the state the expert opened in and never let go; one that stops 2 cm off
+# the place point (the plate's position is what 64x64 frames show least) was in a state the expert never left.
+QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03, place_min_speed=0.3, place_tolerance=0.03, place_hold_steps=4)
 # Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): 2.6x faster env
 # steps on a CPU, about half of the recording's and the evaluation's minutes.
 FAST_RENDER = True

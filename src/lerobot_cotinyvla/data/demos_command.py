@@ -48,6 +48,12 @@ def add_demos_command(subcommands) -> None:
         help="LIBERO expert: go down onto the target no slower than this (action units) and open at the place height",
     )
     parser.add_argument(
+        "--place-hold-steps",
+        type=int,
+        default=0,
+        help="LIBERO expert: stand still this many steps at the place point, fingers closed, before opening",
+    )
+    parser.add_argument(
         "--workers", type=int, help="simulator processes recording episodes side by side (default: one per core)"
     )
     parser.add_argument(
@@ -83,6 +89,7 @@ def run_demos(args: argparse.Namespace) -> None:
             via_tolerance=args.via_tolerance,
             place_tolerance=args.place_tolerance,
             place_min_speed=args.place_min_speed,
+            place_hold_steps=args.place_hold_steps,
         ),
         workers=args.workers,
         fast_render=args.fast_render,

@@ -75,6 +75,11 @@ class ExpertSettings:
     # that state and never opens. At a steady speed the fingers open at one height, which the hand's height
     # tells. 0 (default) approaches proportionally all the way.
     place_min_speed: float = 0.0
+    # Once at its place point the hand stands still this many steps, fingers closed, before they open. Then
+    # "stopped over the target, holding" is a state the demonstrations stay in and always leave by opening:
+    # a policy that arrives there and stops opens within its chunk, where without the hold that state lasted
+    # one frame and the policy hesitated there with the gripper at +0.9 (docs/training.md). 0: no hold.
+    place_hold_steps: int = 0
     gripper_steps: int = 12
     phase_step_limit: int = 80
 
@@ -95,6 +100,7 @@ class PickPlaceExpert:
         self.phase = Phase.ABOVE_OBJECT
         self.steps_in_phase = 0
         self.phase_start_eef: np.ndarray | None = None
+        self.hold_left: int | None = None  # steps still to stand at the place point (`place_hold_steps`)
         s = self.settings
         is_bowl = "bowl" in object_name
         self.place_height = s.basket_drop_height if "basket" in target_name else s.place_height
@@ -142,6 +148,12 @@ class PickPlaceExpert:
         action = np.zeros(7, dtype=np.float32)
         action[6] = gripper
         self.steps_in_phase += 1
+        if self.hold_left is not None:  # at the place point, fingers closed: stand still, then open
+            self.hold_left -= 1
+            if self.hold_left == 0:
+                self.hold_left = None
+                self.advance()
+            return action
         if goal is None:  # CLOSE / OPEN: hold still while the fingers move
             if self.steps_in_phase >= self.settings.gripper_steps:
                 self.advance()
@@ -158,7 +170,10 @@ class PickPlaceExpert:
         if self.phase is Phase.DOWN_TO_TARGET and self.settings.place_min_speed > 0:
             reached = error[2] > -PLACE_HEIGHT_REACHED and np.linalg.norm(error[:2]) < self.tolerance()
         if self.phase is not Phase.DONE and (reached or self.steps_in_phase >= self.settings.phase_step_limit):
-            self.advance()
+            if self.phase is Phase.DOWN_TO_TARGET and self.settings.place_hold_steps > 0:
+                self.hold_left = self.settings.place_hold_steps
+            else:
+                self.advance()
         return action
 
     def tolerance(self) -> float:
