@@ -25,8 +25,9 @@ It is marked slow, out of the default run, because its outcome depends on the ma
 EPYC (no AVX-512) the same commit, recording and labels trained to a checkpoint (the loss curve the same
 to three decimals for the first 80 steps, then drifting with the kernels' rounding) that closed its
 fingers on nothing at env step 32 and failed, 0/1, with this commit's code and with the previous one's.
-One training run from one demonstration is not a margin a CI gate can rest on; docs/training.md has the
-runs.
+With the quickstart's later expert (it opens within 3 cm of the place point after a 4-step hold) it passes
+on that machine too (solved in 131 steps; 11.3 minutes beside another test run). Two machines and one run
+each are not yet a margin a CI gate can rest on; docs/training.md has the runs.
 """
 
 import json
