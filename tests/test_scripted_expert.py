@@ -129,12 +129,17 @@ def test_a_via_tolerance_leaves_the_lift_before_its_slow_last_centimetres():
     assert expert.tolerance() == ExpertSettings().position_tolerance
 
 
-def height_left_when_the_fingers_open(settings: ExpertSettings) -> float:
-    """How far above its place point the held bowl is when the expert opens the fingers, lowered 2 mm per step."""
+def lowering_onto_the_plate(settings: ExpertSettings) -> tuple[PickPlaceExpert, np.ndarray, np.ndarray]:
+    """An expert on its way down onto a plate with the bowl held, the plate's position and the place point."""
     expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", settings)
     expert.phase = Phase.DOWN_TO_TARGET
     plate = np.array([0.2, 0.0, 0.9])
-    place = plate + [0.0, 0.0, expert.place_height]
+    return expert, plate, plate + [0.0, 0.0, expert.place_height]
+
+
+def height_left_when_the_fingers_open(settings: ExpertSettings) -> float:
+    """How far above its place point the held bowl is when the expert opens the fingers, lowered 2 mm per step."""
+    expert, plate, place = lowering_onto_the_plate(settings)
     for step in range(settings.phase_step_limit):
         bowl = place + [0.0, 0.0, 0.1 - 0.002 * step]
         expert.act({"akita_black_bowl_1_pos": bowl, "plate_1_pos": plate, "robot0_eef_pos": bowl + [0, 0, 0.05]})
@@ -158,10 +163,7 @@ def lower_onto_the_plate(settings: ExpertSettings) -> tuple[list[float], float]:
     """The expert's commanded downward speeds while it lowers a held bowl onto the plate, the hand moving
     1.2 cm per step at full speed (as LIBERO's arm does under OSC_POSE), and the bowl's height above its
     place point when the fingers open."""
-    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", settings)
-    expert.phase = Phase.DOWN_TO_TARGET
-    plate = np.array([0.2, 0.0, 0.9])
-    place = plate + [0.0, 0.0, expert.place_height]
+    expert, plate, place = lowering_onto_the_plate(settings)
     bowl = place + [0.01, 0.0, 0.2]
     speeds = []
     while expert.phase is Phase.DOWN_TO_TARGET:
@@ -185,10 +187,7 @@ def test_a_place_hold_stands_still_with_the_fingers_closed_then_opens_within_the
     """The quickstart's expert at its place height, 2 cm off the place point horizontally (the bowl keeps its
     x here): within the 3 cm place tolerance it stands still for its 4 hold steps with the fingers closed,
     then opens."""
-    expert = PickPlaceExpert("akita_black_bowl_1", "plate_1", QUICKSTART_EXPERT)
-    expert.phase = Phase.DOWN_TO_TARGET
-    plate = np.array([0.2, 0.0, 0.9])
-    place = plate + [0.0, 0.0, expert.place_height]
+    expert, plate, place = lowering_onto_the_plate(QUICKSTART_EXPERT)
     bowl = place + [0.02, 0.0, 0.1]
     actions = []
     while expert.phase is not Phase.DONE and len(actions) < QUICKSTART_EXPERT.phase_step_limit:
