@@ -9,11 +9,12 @@ with LeRobot's defaults but from scratch (no ImageNet ResNet18, which cannot be 
 learning rate 1e-4 for the transformer and the backbone, one compute thread like the quickstart. Wall
 time is that of the training process until the checkpoint folder was written, start-up included.
 
-    .venv/bin/python benchmarks/closed_loop_peer.py OUT --quickstart QUICKSTART_OUTPUT
+    .venv/bin/python benchmarks/closed_loop_peer.py OUT [--quickstart QUICKSTART_OUTPUT]
         [--cotinyvla-steps 1800 3600] [--act-steps 750 1500]
     # a dry run: --cotinyvla-steps 2 4 --act-steps 2 4 --eval-max-steps 9
 
-``--quickstart`` reuses a quickstart output's `dataset/` and `backbone/` (else both are made in OUT).
+``--quickstart`` reuses a default quickstart output's `dataset/` and `backbone/` (its recording checked to be
+the default one); without it the quickstart's first three steps make both in OUT.
 Writes ``OUT/closed_loop_peer_cpu.md`` (copy it to benchmarks/results/) and one folder per run.
 """
 
@@ -27,10 +28,19 @@ import time
 from pathlib import Path
 
 from lerobot_cotinyvla.closed_loop_evaluation import evaluate_checkpoint
-from lerobot_cotinyvla.quickstart import QUICKSTART_TASK_IDS, run_training, train_command
+from lerobot_cotinyvla.data.demos import check_recording_matches
+from lerobot_cotinyvla.quickstart import (
+    QUICKSTART_TASK_IDS,
+    prepare_quickstart_data,
+    quickstart_recording,
+    run_training,
+    train_command,
+)
 
-EPISODES_TRAINED, EPISODES_HELD_OUT = 2, 2
+# The quickstart's defaults (`cotinyvla quickstart --help`) and two held-out init states per task.
+EPISODES_TRAINED, EPISODES_HELD_OUT, RECORDED_STEPS, NOISY_REPEATS = 2, 2, 250, 2
 IMAGE_SIZE, BATCH_SIZE = 64, 8
+RECORDING = ("libero_spatial", list(QUICKSTART_TASK_IDS), EPISODES_TRAINED, RECORDED_STEPS, NOISY_REPEATS, IMAGE_SIZE)
 
 
 def act_command(dataset: Path, output: Path, steps: list[int]) -> list[str]:
@@ -91,7 +101,7 @@ def evaluate_run(name: str, output: Path, started: float, steps: list[int], out:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path)
-    parser.add_argument("--quickstart", type=Path, required=True, help="a `cotinyvla quickstart` output folder")
+    parser.add_argument("--quickstart", type=Path, help="a default `cotinyvla quickstart` output folder to reuse")
     parser.add_argument("--cotinyvla-steps", type=int, nargs="+", default=[1800, 3600])
     parser.add_argument("--act-steps", type=int, nargs="+", default=[750, 1500])
     parser.add_argument("--eval-max-steps", type=int, default=280, help="LeRobot's cap for libero_spatial")
@@ -100,7 +110,11 @@ def main() -> None:
         parser.error(f"{args.out} exists; choose a new folder")
     args.out.mkdir(parents=True)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    dataset, backbone = args.quickstart / "dataset", args.quickstart / "backbone"
+    if args.quickstart:
+        dataset, backbone = args.quickstart / "dataset", args.quickstart / "backbone"
+        check_recording_matches(dataset, quickstart_recording(*RECORDING))
+    else:
+        backbone, dataset = prepare_quickstart_data(args.out / "quickstart", *RECORDING)
     cotinyvla, act = args.out / "train_cotinyvla", args.out / "train_act"
     runs = [
         (

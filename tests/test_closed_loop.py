@@ -1,33 +1,28 @@
 """A closed-loop test that can fail: a policy trained by `lerobot-train` must solve its task in `lerobot-eval`.
 
 The smallest honest setting: one libero_spatial task, the scripted expert's demonstration from init state
-0 with two DART repeats (recorded and evaluated with the fast renderer), the quickstart's CPU preset and
-labels, then `lerobot-eval` on the paper's protocol config from the same init state, within LeRobot's
-280-step budget for libero_spatial. A policy that replays nothing but what it observes solves it only if
-observations, image orientation, normalisation and un-normalisation agree between training and
-evaluation.
+0 with two DART repeats (recorded and evaluated with the fast renderer), the quickstart's expert, CPU preset
+and labels, 1500 training steps, then `lerobot-eval` on the paper's protocol config from the same init state,
+within LeRobot's 280-step budget for libero_spatial. A policy that replays nothing but what it observes
+solves it only if observations, image orientation, chunk order and un-normalisation agree between training
+and evaluation. Each of three breaks fails it (docs/training.md, "The closed-loop test", has the runs):
 
-On the machine of its first runs it passed (solved in 107 env steps; 8.8 minutes in all, beside another job
-on 2 cores) with the quickstart's expert, which goes down onto the target at no less than 0.3 of full speed
-and opens at the place height (`ExpertSettings.place_min_speed`), and recordings that go on through the
-release; with the earlier proportional approach the policy crept down onto the plate and never opened
-(docs/training.md, "The CPU preset"). Breaks measured on its checkpoint with this test's lerobot-eval
-flags: frames flipped in the preprocessor (image orientation) 0/1, the action un-normalisation removed
-from the saved postprocessor 0/1. The chunk executed in reverse order still solves the episode (116
-steps): the order of 8 actions within 0.4 s does not decide it. So the test also feeds the clean
-demonstration's observations to the saved policy, step by step through `select_action` as lerobot-eval
-does, and asserts that the actions it executes follow the demonstrated order: each executed chunk is
-closer to the recorded actions of its steps than the same chunk reversed (on a 1500-step checkpoint: mean
-L1 0.035 in order against 0.059 reversed; with `next_actions` queueing each chunk reversed, 0.059 against
-0.035, and the test fails).
+- Image orientation. lerobot-eval's first frames from init state 0 (LeRobot's env factory, observation
+  conversion and LIBERO env processor) must match the recording's first frames: a mean gap of 0.006-0.012
+  upright, 0.28-0.31 with the env processor's 180-degree turn undone. The closed loop alone does not catch
+  that break: from its one init state the policy solves the episode from the proprio, frames turned and all.
+- Chunk order. The saved policy, fed the clean demonstration's observations step by step through
+  `select_action` as lerobot-eval does, must execute each chunk closer to the recorded actions in its order
+  than reversed (mean L1 0.027 against 0.051; with each chunk queued reversed, 0.051 against 0.027). That
+  break also fails the closed loop (0/1 at the cap).
+- Un-normalisation. The closed loop must solve its episode (131 steps): without the saved postprocessor's
+  unnormaliser it runs to the cap, 0/1.
 
-It is marked slow, out of the default run, because its outcome depends on the machine: on a 2-core AMD
-EPYC (no AVX-512) the same commit, recording and labels trained to a checkpoint (the loss curve the same
-to three decimals for the first 80 steps, then drifting with the kernels' rounding) that closed its
-fingers on nothing at env step 32 and failed, 0/1, with this commit's code and with the previous one's.
-With the quickstart's later expert (it opens within 3 cm of the place point after a 4-step hold) it passes
-on that machine too (solved in 131 steps; 11.3 minutes beside another test run). Two machines and one run
-each are not yet a margin a CI gate can rest on; docs/training.md has the runs.
+It is marked slow, out of the default run, because it passes with two `lerobot-train` seeds of three: with
+seed 1 the policy closes its fingers beside the bowl's rim and never holds it. On another CPU the kernels'
+rounding is as good as another seed, and one failure in three is no CI gate. It takes about 11 minutes
+alone on 2 cores (8.6 of them training), more than the 8 minutes issue 23 asked for; 1000 steps, which
+would fit, failed with both seeds tried.
 """
 
 import json
@@ -39,11 +34,15 @@ import torch
 from helpers import run_lerobot_eval
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.envs.factory import make_env, make_env_pre_post_processors
+from lerobot.envs.utils import preprocess_observation
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.demos import record_demos
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
+from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.quickstart import QUICKSTART_EXPERT, run_training, train_command
 
 pytestmark = [
@@ -76,6 +75,29 @@ def executed_on_the_demonstration(checkpoint: Path, dataset: Path) -> tuple[torc
     return torch.cat(executed), torch.stack(recorded), config.n_action_steps
 
 
+def first_frames_seen_in_lerobot_eval(dataset: Path) -> tuple[dict, dict]:
+    """The cameras' first frames as lerobot-eval hands them to the policy from init state 0 (LeRobot's env
+    factory, observation conversion and LIBERO env processor on this test's env settings), and the
+    recording's first frames of its clean episode from that init state."""
+    config = CoTinyVLALiberoEnv(
+        task="libero_spatial",
+        task_ids=[TASK],
+        fast_render=True,
+        observation_height=IMAGE_SIZE,
+        observation_width=IMAGE_SIZE,
+    )
+    env = make_env(config, n_envs=1)["libero_spatial"][TASK]
+    env_preprocessor, _ = make_env_pre_post_processors(config, None)
+    try:
+        observation, _ = env.reset(seed=[0])
+        seen = env_preprocessor(preprocess_observation(observation))
+    finally:
+        env.close()
+    recorded = LeRobotDataset("local/closed_loop", root=dataset, episodes=[0])[0]
+    cameras = [key for key in recorded if key.startswith(OBS_IMAGES)]
+    return {key: seen[key][0] for key in cameras}, {key: recorded[key] for key in cameras}
+
+
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
     dataset = tmp_path / "dataset"
     demos = record_demos(
@@ -88,6 +110,10 @@ def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(t
         fast_render=True,
     )
     assert all(demo.success for demo in demos)
+    seen, recorded_frames = first_frames_seen_in_lerobot_eval(dataset)
+    for camera, frame in seen.items():  # video-coded 64x64 frames: 0.006-0.012 upright, 0.28-0.31 turned
+        gap = (frame - recorded_frames[camera]).abs().mean()
+        assert gap < 0.05, f"{camera}: lerobot-eval's first frame is {gap:.2f} off the recording's (orientation?)"
     annotate(
         dataset,
         rule_labeller(every_chunk=True),

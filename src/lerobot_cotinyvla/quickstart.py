@@ -149,6 +149,59 @@ def save_loss_curve(losses: list[tuple[int, float]], path: Path) -> None:
     plt.close(figure)
 
 
+def quickstart_recording(suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size) -> dict:
+    """The `recording_arguments` of the quickstart's recording with these settings (what a reused one must match)."""
+    return recording_arguments(
+        [(suite, task_id) for task_id in task_ids],
+        episodes_per_task,
+        max_steps,
+        model_image_size,
+        DEFAULT_SEED,
+        False,
+        noisy_repeats,
+        DEFAULT_ACTION_NOISE,
+        expert=QUICKSTART_EXPERT,
+        fast_render=FAST_RENDER,
+    )
+
+
+def prepare_quickstart_data(
+    output: Path, suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size
+) -> tuple[Path, Path]:
+    """The quickstart's first three steps in ``output``: the tiny backbone, the expert's recording (reused
+    if ``output/dataset`` was recorded with the same arguments) and its rule-teacher labels; returns
+    (backbone, dataset)."""
+    output.mkdir(parents=True, exist_ok=True)
+    print("[1/6] tiny Qwen3.5 backbone", flush=True)
+    backbone = write_tiny_backbone(output / "backbone", overwrite=True)
+    dataset = output / "dataset"
+    if not dataset.exists():
+        print(f"[2/6] scripted expert: {suite} task(s) {task_ids} x {episodes_per_task} init state(s)", flush=True)
+        results = record_demos(
+            dataset,
+            [(suite, task_id) for task_id in task_ids],
+            episodes_per_task=episodes_per_task,
+            max_steps=max_steps,
+            image_size=model_image_size,  # the model's frame size: no resize, a quarter of the pixels to decode
+            noisy_repeats=noisy_repeats,
+            expert=QUICKSTART_EXPERT,
+            fast_render=FAST_RENDER,
+        )
+        print(success_table(results))
+    else:  # held-out init states are split by these arguments
+        recording = quickstart_recording(suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size)
+        check_recording_matches(dataset, recording)
+        print(f"[2/6] reusing the recording in {dataset}", flush=True)
+    print("[3/6] rule-teacher PLAN, a THINK per chunk and 20 paraphrases per instruction", flush=True)
+    annotate(
+        dataset,
+        rule_labeller(every_chunk=True),
+        paraphrases=lambda task: paraphrases_for(task, seed=42),
+        known_instructions=set(libero_instructions()),
+    )
+    return backbone, dataset
+
+
 def quickstart(
     output: str | Path,
     *,
@@ -167,46 +220,9 @@ def quickstart(
     never used (init states ``episodes_per_task``, ``episodes_per_task + 1``, ...). ``task_ids`` None:
     QUICKSTART_TASK_IDS."""
     output = Path(output)
-    output.mkdir(parents=True, exist_ok=True)
-    print("[1/6] tiny Qwen3.5 backbone", flush=True)
-    backbone = write_tiny_backbone(output / "backbone", overwrite=True)
-    dataset = output / "dataset"
     task_ids = list(QUICKSTART_TASK_IDS if task_ids is None else task_ids)
-    task_list = [(suite, task_id) for task_id in task_ids]
-    recording = recording_arguments(
-        task_list,
-        episodes_per_task,
-        max_steps,
-        model_image_size,
-        DEFAULT_SEED,
-        False,
-        noisy_repeats,
-        DEFAULT_ACTION_NOISE,
-        expert=QUICKSTART_EXPERT,
-        fast_render=FAST_RENDER,
-    )
-    if not dataset.exists():
-        print(f"[2/6] scripted expert: {suite} task(s) {task_ids} x {episodes_per_task} init state(s)", flush=True)
-        results = record_demos(
-            dataset,
-            task_list,
-            episodes_per_task=episodes_per_task,
-            max_steps=max_steps,
-            image_size=model_image_size,  # the model's frame size: no resize, a quarter of the pixels to decode
-            noisy_repeats=noisy_repeats,
-            expert=QUICKSTART_EXPERT,
-            fast_render=FAST_RENDER,
-        )
-        print(success_table(results))
-    else:
-        check_recording_matches(dataset, recording)  # held-out init states are split by these arguments
-        print(f"[2/6] reusing the recording in {dataset}", flush=True)
-    print("[3/6] rule-teacher PLAN, a THINK per chunk and 20 paraphrases per instruction", flush=True)
-    annotate(
-        dataset,
-        rule_labeller(every_chunk=True),
-        paraphrases=lambda task: paraphrases_for(task, seed=42),
-        known_instructions=set(libero_instructions()),
+    backbone, dataset = prepare_quickstart_data(
+        output, suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size
     )
     print(f"[4/6] lerobot-train --policy.type=cotinyvla for {train_steps} steps", flush=True)
     train_dir = output / "train"
