@@ -74,7 +74,7 @@ def evaluate_run(name: str, output: Path, started: float, steps: list[int], out:
         minutes = (checkpoint.stat().st_mtime - started) / 60
         result = evaluate_checkpoint(
             checkpoint,
-            out / f"eval_{name}_{step}",
+            out / f"eval_{output.name.removeprefix('train_')}_{step}",
             suite="libero_spatial",
             task_ids=list(QUICKSTART_TASK_IDS),
             episodes_per_task=EPISODES_TRAINED + EPISODES_HELD_OUT,
