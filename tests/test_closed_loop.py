@@ -5,7 +5,8 @@ The smallest honest setting: one libero_spatial task, the scripted expert's demo
 and labels, 1500 training steps, then `lerobot-eval` on the paper's protocol config from the same init state,
 within LeRobot's 280-step budget for libero_spatial. A policy that replays nothing but what it observes
 solves it only if observations, image orientation, chunk order and un-normalisation agree between training
-and evaluation. Each of three breaks fails it (docs/training.md, "The closed-loop test", has the runs):
+and evaluation. Each of three breaks fails it (docs/training.md, "The closed-loop test", has the runs and
+the `lerobot-train` seeds it passed with):
 
 - Image orientation. lerobot-eval's first frames from init state 0 (LeRobot's env factory, observation
   conversion and LIBERO env processor) must match the recording's first frames: a mean gap of 0.006-0.012
@@ -13,16 +14,14 @@ and evaluation. Each of three breaks fails it (docs/training.md, "The closed-loo
   that break: from its one init state the policy solves the episode from the proprio, frames turned and all.
 - Chunk order. The saved policy, fed the clean demonstration's observations step by step through
   `select_action` as lerobot-eval does, must execute each chunk closer to the recorded actions in its order
-  than reversed (mean L1 0.027 against 0.051; with each chunk queued reversed, 0.051 against 0.027). That
-  break also fails the closed loop (0/1 at the cap).
-- Un-normalisation. The closed loop must solve its episode (131 steps): without the saved postprocessor's
+  than reversed (mean L1 0.023 against 0.049; with each chunk queued reversed, 0.049 against 0.023). The
+  closed loop alone does not always catch that break: 8-step chunks are smooth enough that the reversed
+  checkpoint still solved its episode, in the same 123 steps.
+- Un-normalisation. The closed loop must solve its episode (123 steps): without the saved postprocessor's
   unnormaliser it runs to the cap, 0/1.
 
-It is marked slow, out of the default run, because it passes with two `lerobot-train` seeds of three: with
-seed 1 the policy closes its fingers beside the bowl's rim and never holds it. On another CPU the kernels'
-rounding is as good as another seed, and one failure in three is no CI gate. It takes about 11 minutes
-alone on 2 cores (8.6 of them training), more than the 8 minutes issue 23 asked for; 1000 steps, which
-would fit, failed with both seeds tried.
+It takes about 10 minutes alone on 2 cores (7.7 of them training), more than the 8 issue 23 asked for:
+at 1000 steps (8 minutes) it passed with two `lerobot-train` seeds of three, at 1200 with one of two.
 """
 
 import json
@@ -45,12 +44,9 @@ from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_f
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
 from lerobot_cotinyvla.quickstart import QUICKSTART_EXPERT, run_training, train_command
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
-    ),
-]
+pytestmark = pytest.mark.skipif(
+    "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
+)
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TRAINING_STEPS = 1500
 IMAGE_SIZE = 64

@@ -1,5 +1,5 @@
-"""`state_std_floor`: a state entry the demonstrations barely move is divided by the floor, not its spread,
-in training and in a reloaded checkpoint's evaluation alike."""
+"""`state_std_floor`: a state entry the demonstrations barely move is divided by its floor, not its spread,
+in training and in a reloaded checkpoint's evaluation alike; an entry without a floor keeps its spread."""
 
 import pytest
 import torch
@@ -24,11 +24,12 @@ def normalised_state(preprocessor, state: torch.Tensor) -> torch.Tensor:
 
 
 def test_the_floor_bounds_what_a_small_drift_of_a_still_entry_becomes(make_config, tmp_path):
-    drift = torch.tensor([0.01, 0.01, 0.01, 0.03, 0.02, 0.05, 0.0, 0.0])  # what closed loop adds to the recording
+    drift = torch.tensor([0.01, 0.01, 0.01, 0.03, 0.02, 0.05, 0.01, -0.01])  # what closed loop adds to the recording
     plain, _ = make_cotinyvla_pre_post_processors(make_config(), state_stats())
-    floored, _ = make_cotinyvla_pre_post_processors(make_config(state_std_floor=0.05), state_stats())
+    floor = [0.0, 0.0, 0.0, 0.05, 0.05, 0.05, 0.0, 0.0]  # the orientation's; the fingers keep their 0.018
+    floored, _ = make_cotinyvla_pre_post_processors(make_config(state_std_floor=floor), state_stats())
     assert normalised_state(plain, drift)[4].item() > 6  # 0.02 rad over a 0.003 spread: six sigma
-    expected = drift / state_stats()[STATE]["std"].clamp(min=0.05)
+    expected = drift / torch.tensor([0.1, 0.08, 0.09, 0.05, 0.05, 0.05, 0.018, 0.018])
     torch.testing.assert_close(normalised_state(floored, drift), expected)
 
     floored.save_pretrained(tmp_path)
@@ -43,7 +44,7 @@ def test_state_noise_is_drawn_in_the_states_units_in_training_only(make_config, 
 
     meta = LeRobotDatasetMetadata("local/cotinyvla_test", root=dataset_root)
     noise = [0.0, 0.01, 0.0, 0.05, 0.0, 0.0, 0.002, 0.0]
-    config = make_config(state_std_floor=0.02, state_noise_std=noise, frames_per_view=1)
+    config = make_config(state_std_floor=[0.02] * 8, state_noise_std=noise, frames_per_view=1)
     policy = CoTinyVLAPolicy(config, dataset_meta=meta)
     preprocessor, _ = make_cotinyvla_pre_post_processors(config, meta.stats)
     raw = raw_training_batch(batch_size=256, frames=1)
@@ -60,8 +61,9 @@ def test_state_noise_is_drawn_in_the_states_units_in_training_only(make_config, 
     torch.testing.assert_close(inputs.state, batch[STATE][:, -1])
 
 
-def test_a_noise_list_of_the_wrong_length_is_named(make_config):
+@pytest.mark.parametrize("field_name", ["state_std_floor", "state_noise_std"])
+def test_a_list_of_the_wrong_length_is_named(make_config, field_name):
     with pytest.raises(
-        ValueError, match=r"state_noise_std: expected one standard deviation per state entry \(8\), got 3"
+        ValueError, match=rf"{field_name}: expected one standard deviation per state entry \(8\), got 3"
     ):
-        make_config(state_noise_std=[0.1, 0.1, 0.1]).validate_features()
+        make_config(**{field_name: [0.1, 0.1, 0.1]}).validate_features()

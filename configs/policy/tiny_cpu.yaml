@@ -13,7 +13,7 @@ policy:
   optimizer_lr_heads: 0.003
   scheduler_decay: cosine
   frames_per_view: 1
-  state_std_floor: 0.05
+  state_std_floor: [0, 0, 0, 0.05, 0.05, 0.05, 0, 0]  # the orientation's only
   state_noise_std: [0.005, 0.005, 0.005, 0.05, 0.05, 0.05, 0.002, 0.002]
   max_plan_tokens: 192
   max_think_tokens: 120

@@ -56,7 +56,7 @@ CPU_PRESET = {
     # recording), and the closed loop drifts a few hundredths of a radian past it. Normalised by its own
     # spread that drift was the policy's largest input, and turned its THINK from the reach to the carry
     # with the fingers open. Divided by at least 0.05 and noised by 0.05 rad in training, it is no cue.
-    "policy.state_std_floor": 0.05,
+    "policy.state_std_floor": "[0,0,0,0.05,0.05,0.05,0,0]",
     "policy.state_noise_std": "[0.005,0.005,0.005,0.05,0.05,0.05,0.002,0.002]",
 }
 # The libero_spatial tasks the quickstart records and evaluates by default: task 0 and task 2 (the bowl at the

@@ -56,14 +56,17 @@ class CoTinyVLAConfig(PreTrainedConfig):
             then env_fps / dataset_fps control steps (a whole number): frame_stride must span whole
             rows, and each executed row's action is held for that many steps, so a chunk of
             chunk_size rows lasts as long in execution as in the recording.
-        state_std_floor: the least standard deviation `observation.state` is normalised by, in the state's
-            own units (0, default: the dataset's own). A state entry the demonstrations barely move (a
-            scripted expert's end-effector orientation: 0.003-0.03 rad) is controller jitter; divided by
-            its own spread it becomes the policy's largest input, and a few hundredths of a radian
-            more drift in closed loop than in the recording read as another phase (docs/training.md).
-            The floored std is saved with the checkpoint's normaliser; fine-tuning with
-            `lerobot-train --policy.path=...` replaces it with the new dataset's plain statistics
-            (LeRobot's normaliser override), `--resume` keeps it.
+        state_std_floor: training and inference: the least standard deviation each `observation.state`
+            entry is normalised by, one per entry in the entry's own units (None, default: the dataset's
+            own). A state entry the demonstrations barely move (a scripted expert's end-effector
+            orientation: 0.003-0.03 rad) is controller jitter; divided by its own spread it becomes the
+            policy's largest input, and a few hundredths of a radian more drift in closed loop than in the
+            recording read as another phase (docs/training.md). One floor per entry because the entries'
+            units differ: a floor of 0.05 rad on the orientation, applied to the fingers too (whose
+            0.04 m of travel spread 0.018), divided the open-closed difference by 2.8 and the THINK named
+            the lift with the fingers still open. The floored std is saved with the checkpoint's
+            normaliser; fine-tuning with `lerobot-train --policy.path=...` replaces it with the new
+            dataset's plain statistics (LeRobot's normaliser override), `--resume` keeps it.
         state_noise_std: training only: Gaussian noise added to `observation.state`, one standard
             deviation per state entry in the state's own units (None, default: none). What the
             demonstrations hold still but closed loop does not (a scripted expert's orientation) is
@@ -165,7 +168,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     image_size: int = 224
     state_dim: int | None = None
     action_dim: int | None = None
-    state_std_floor: float = 0.0
+    state_std_floor: list[float] | None = None
     state_noise_std: list[float] | None = None
     # The dataset's motor names, in its order (LeRobot's `make_policy` fills them; see Other fields).
     state_feature_names: list[str] | None = None
@@ -235,10 +238,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
                     f"normalization_mapping['{feature_type}']: CoTinyVLA supports only {supported.value} ({why}), "
                     f"got {mode.value if isinstance(mode, NormalizationMode) else mode!r}"
                 )
-        if self.state_std_floor < 0:
-            raise InputError(
-                f"state_std_floor: expected a standard deviation of at least 0, got {self.state_std_floor}"
-            )
+        if self.state_std_floor is not None and any(std < 0 for std in self.state_std_floor):
+            raise InputError(f"state_std_floor: expected standard deviations of at least 0, got {self.state_std_floor}")
         if self.state_noise_std is not None and any(std < 0 for std in self.state_noise_std):
             raise InputError(f"state_noise_std: expected standard deviations of at least 0, got {self.state_noise_std}")
         if self.frames_per_view < 1:
@@ -378,8 +379,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
                     f"{name}: expected shape ({size},) (--policy.{field_name}={size}), got {tuple(feature.shape)}; "
                     f"leave {field_name} unset to take the dataset's"
                 )
-        if self.state_noise_std is not None and len(self.state_noise_std) != self.state_dim:
-            raise InputError(
-                f"state_noise_std: expected one standard deviation per state entry ({self.state_dim}), "
-                f"got {len(self.state_noise_std)}"
-            )
+        for field_name in ("state_std_floor", "state_noise_std"):
+            stds = getattr(self, field_name)
+            if stds is not None and len(stds) != self.state_dim:
+                raise InputError(
+                    f"{field_name}: expected one standard deviation per state entry ({self.state_dim}), got {len(stds)}"
+                )

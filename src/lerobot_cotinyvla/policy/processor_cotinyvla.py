@@ -230,14 +230,14 @@ class VisionPatchesStep(ProcessorStep):
 
 
 def with_state_std_floor(
-    dataset_stats: dict[str, dict[str, Any]] | None, floor: float
+    dataset_stats: dict[str, dict[str, Any]] | None, floor: list[float] | None
 ) -> dict[str, dict[str, Any]] | None:
-    """The statistics with `observation.state`'s std raised to at least ``floor`` (saved with the
-    normaliser, so a checkpoint's evaluation divides by what its training did)."""
-    if not floor or dataset_stats is None or OBS_STATE not in dataset_stats:
+    """The statistics with each `observation.state` entry's std raised to at least its ``floor`` (saved
+    with the normaliser, so a checkpoint's evaluation divides by what its training did)."""
+    if floor is None or dataset_stats is None or OBS_STATE not in dataset_stats:
         return dataset_stats
     state = dict(dataset_stats[OBS_STATE])
-    state["std"] = torch.as_tensor(state["std"], dtype=torch.float32).clamp(min=floor)
+    state["std"] = torch.maximum(torch.as_tensor(state["std"], dtype=torch.float32), torch.tensor(floor))
     return {**dataset_stats, OBS_STATE: state}
 
 
