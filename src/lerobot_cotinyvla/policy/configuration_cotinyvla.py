@@ -238,10 +238,10 @@ class CoTinyVLAConfig(PreTrainedConfig):
                     f"normalization_mapping['{feature_type}']: CoTinyVLA supports only {supported.value} ({why}), "
                     f"got {mode.value if isinstance(mode, NormalizationMode) else mode!r}"
                 )
-        if self.state_std_floor is not None and any(std < 0 for std in self.state_std_floor):
-            raise InputError(f"state_std_floor: expected standard deviations of at least 0, got {self.state_std_floor}")
-        if self.state_noise_std is not None and any(std < 0 for std in self.state_noise_std):
-            raise InputError(f"state_noise_std: expected standard deviations of at least 0, got {self.state_noise_std}")
+        for field_name in ("state_std_floor", "state_noise_std"):
+            stds = getattr(self, field_name)
+            if stds is not None and any(std < 0 for std in stds):
+                raise InputError(f"{field_name}: expected standard deviations of at least 0, got {stds}")
         if self.frames_per_view < 1:
             raise InputError(f"frames_per_view: expected at least 1, got {self.frames_per_view}")
         if self.n_action_steps > self.chunk_size:
