@@ -1,8 +1,11 @@
 """Forward, loss masks, ablation switches, actions and checkpoints of the tiny CoTinyVLA."""
 
+from dataclasses import asdict
+
 import pytest
 import torch
 from helpers import PLAN, THIRD, WRIST, env_observation, raw_training_batch, think_text, training_batch
+from lerobot.optim import AdamWConfig
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
@@ -393,3 +396,28 @@ def test_flash_attention_without_its_package_names_the_field(make_config, stats)
         pytest.skip("flash-attn is installed here")
     with pytest.raises(ValueError, match="attn_implementation='flash_attention_2' is not available"):
         build(make_config, stats, attn_implementation="flash_attention_2")
+
+
+def test_the_fused_optimizer_steps_as_torchs_default_adamw(make_config, stats):
+    """The preset's AdamW (`policy/optimizer.py`) is torch's fused kernel with the preset's groups and
+    settings: three steps move every weight as LeRobot's AdamW (torch's foreach kernel) would."""
+    settings = dict(optimizer_lr_backbone=0.01, optimizer_lr_heads=0.03, optimizer_betas=(0.8, 0.9))
+    policy, _, _ = build(make_config, stats, **settings, optimizer_weight_decay=0.5)
+    preset = policy.config.get_optimizer_preset()
+    weights = {}
+    for build_optimizer in (preset.build, AdamWConfig(**asdict(preset)).build):
+        parameters = [p for p in policy.parameters() if p.requires_grad]
+        start = [p.detach().clone() for p in parameters]
+        optimizer = build_optimizer(policy.get_optim_params())
+        for step in range(3):
+            for index, parameter in enumerate(parameters):
+                generator = torch.Generator().manual_seed(step * 1000 + index)
+                parameter.grad = torch.randn(parameter.shape, generator=generator)
+            optimizer.step()
+        weights[optimizer.defaults.get("fused")] = [p.detach().clone() for p in parameters]
+        with torch.no_grad():
+            for parameter, value in zip(parameters, start, strict=True):
+                parameter.copy_(value)
+    assert set(weights) == {True, None}
+    for fused, default in zip(weights[True], weights[None], strict=True):
+        torch.testing.assert_close(fused, default, atol=1e-6, rtol=1e-5)

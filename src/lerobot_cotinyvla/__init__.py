@@ -21,6 +21,11 @@ from lerobot_cotinyvla.versions import require_tested_versions  # noqa: E402
 
 require_tested_versions()
 
+from lerobot_cotinyvla.data.delta_window_reads import install_column_view_reads  # noqa: E402
+
+# Before `lerobot-train` builds its dataset: each chunk's action rows decoded alone, not with the rows' frames.
+install_column_view_reads()
+
 from lerobot_cotinyvla.envs.kitchen import CoTinyVLAKitchenEnv  # noqa: E402
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv  # noqa: E402
 from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv  # noqa: E402

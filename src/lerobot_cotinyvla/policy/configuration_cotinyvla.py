@@ -6,12 +6,12 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamWConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.inference.interventions import Intervention
+from lerobot_cotinyvla.policy.optimizer import FusedAdamWConfig
 from lerobot_cotinyvla.policy.scheduler import DECAYS, WarmupRatioSchedulerConfig
 
 VIEW_CHOICES = ("both", "third", "wrist")
@@ -328,9 +328,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
     def reward_delta_indices(self) -> None:
         return None
 
-    def get_optimizer_preset(self) -> AdamWConfig:
+    def get_optimizer_preset(self) -> FusedAdamWConfig:
         # `lr` is the head rate; the policy's parameter groups carry the backbone rate themselves.
-        return AdamWConfig(
+        return FusedAdamWConfig(
             lr=self.optimizer_lr_heads,
             betas=self.optimizer_betas,
             weight_decay=self.optimizer_weight_decay,

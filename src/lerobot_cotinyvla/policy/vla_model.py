@@ -13,6 +13,7 @@ from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.backbone import build_backbone, set_attention_implementation
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.kernels.hybrid_cache import enable_multi_token_continuation
+from lerobot_cotinyvla.policy.kernels.patch_embed import enable_matmul_patch_embed
 from lerobot_cotinyvla.policy.kernels.prepacked_linear import enable_prepacked_linears
 from lerobot_cotinyvla.policy.prompt_layout import PromptLayout
 from lerobot_cotinyvla.reasoning import REASONING_SPECIAL_TOKENS
@@ -97,6 +98,7 @@ class CoTinyVLAModel(nn.Module):
                 dtype=dtype,
             )
         enable_multi_token_continuation(self.backbone)
+        enable_matmul_patch_embed(self.backbone)
         set_attention_implementation(self.backbone, config.attn_implementation)
         text_config = self.backbone.config.text_config
         hidden = text_config.hidden_size

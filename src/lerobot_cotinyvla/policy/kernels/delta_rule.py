@@ -43,10 +43,13 @@ def single_chunk_gated_delta_rule(
     k_beta = key * beta.unsqueeze(-1)
     eye = torch.eye(key.shape[-2], dtype=key.dtype, device=key.device)
     system = eye + (k_beta @ key.transpose(-1, -2) * pair_decay).tril(-1)
-    solve = torch.linalg.solve_triangular(system, eye.expand_as(system), upper=False, unitriangular=True)
     state = initial_state.float()
     from_start = decay.exp().unsqueeze(-1)  # decay of the initial state up to each token
-    new_values = solve @ (value * beta.unsqueeze(-1)) - solve @ (k_beta * from_start) @ state
+    # One solve for both right-hand sides (the beta-scaled values and the decayed keys the state meets).
+    rhs = torch.cat([value * beta.unsqueeze(-1), k_beta * from_start], dim=-1)
+    solved = torch.linalg.solve_triangular(system, rhs, upper=False, unitriangular=True)
+    solved_values, solved_keys = solved.split([value.shape[-1], key.shape[-1]], dim=-1)
+    new_values = solved_values - solved_keys @ state
     out = (query * from_start) @ state + (query @ key.transpose(-1, -2) * pair_decay) @ new_values
     total = decay[..., -1:]
     key_to_end = key * (total - decay).exp().unsqueeze(-1)
