@@ -114,7 +114,7 @@ def repeats_a_word_three_times(text: str) -> bool:
 @pytest.mark.slow
 def test_the_quickstart_with_its_defaults_solves_3_of_its_4_training_episodes(tmp_path):
     """The main job's target (docs/training.md): at least 3 of the 4 training episodes, every PLAN and THINK
-    a well-formed span of the teacher's. A fresh clone's quickstart solved 4/4 in 17.8 minutes on 2 cores
+    a well-formed span of the teacher's. A fresh clone's quickstart solved 4/4 in 16.4 minutes on 2 cores
     (docs/training.md); slow because it is that run."""
     output = tmp_path / "qs"
     run_quickstart(output, timeout=3600)
