@@ -20,8 +20,9 @@ the `lerobot-train` seeds it passed with):
 - Un-normalisation. The closed loop must solve its episode (123 steps): without the saved postprocessor's
   unnormaliser it runs to the cap, 0/1.
 
-It takes about 10 minutes alone on 2 cores (7.7 of them training), more than the 8 issue 23 asked for:
-at 1000 steps (8 minutes) it passed with two `lerobot-train` seeds of three, at 1200 with one of two.
+It took 10.0 minutes alone on 2 cores (7.7 of them training) and, since the training step's exact speed-ups,
+8.3 minutes in a fresh clone's CI run, about the 8 issue 23 asked for; at 1000 steps it passed with two
+`lerobot-train` seeds of three, at 1200 with one of two.
 """
 
 import json
