@@ -23,9 +23,12 @@ import tempfile
 from datetime import date
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+# The tests' robot runtime, `tests.support.robot_runtime`: the repository root goes first, ahead of the
+# `tests` package draccus installs into site-packages.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_runtime import (  # noqa: E402
+from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone  # noqa: E402
+from tests.support.robot_runtime import (  # noqa: E402
     TASK,
     action_times,
     chunk_lines,
@@ -37,8 +40,6 @@ from robot_runtime import (  # noqa: E402
     so101_checkpoint,
     wait_summary,
 )
-
-from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone  # noqa: E402
 
 
 def main() -> None:

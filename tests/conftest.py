@@ -10,7 +10,7 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
-sys.path.insert(0, str(Path(__file__).parent))
+# Before the imports below: importing the policy imports MuJoCo, which picks its GL backend from MUJOCO_GL then.
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Tests and CI use the offline LIBERO assets from ../shared (never copied into the project).
@@ -18,15 +18,13 @@ _SHARED_ASSETS = Path(__file__).resolve().parents[2] / "shared" / "libero-assets
 if _SHARED_ASSETS.is_dir():
     os.environ.setdefault("COTINYVLA_LIBERO_ASSETS", str(_SHARED_ASSETS))
 
-from datasets_for_tests import build_dataset, build_so101_dataset  # noqa: E402
-from helpers import run_offline, so101_training_args  # noqa: E402
-
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig  # noqa: E402
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy  # noqa: E402
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors  # noqa: E402
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone  # noqa: E402
-
-THIRD, WRIST = "observation.images.image", "observation.images.image2"
+from tests.support.batches import policy_features  # noqa: E402
+from tests.support.cli_runs import LEROBOT_TRAIN, run_offline, so101_training_args  # noqa: E402
+from tests.support.tiny_datasets import build_dataset, build_so101_dataset  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -54,17 +52,10 @@ def so101_trained(so101_annotated, tiny_backbone, tmp_path_factory) -> tuple[Pat
     """`lerobot-train --policy.type=cotinyvla` on that recording, PLAN/THINK in the loss: the checkpoint the
     robot tests drive the simulated SO-101 with, and the run's output."""
     run = tmp_path_factory.mktemp("so101_train")
-    lerobot_train = str(Path(sys.executable).with_name("lerobot-train"))
-    result = run_offline(lerobot_train, *so101_training_args(so101_annotated, tiny_backbone, run / "run"), cwd=run)
+    result = run_offline(LEROBOT_TRAIN, *so101_training_args(so101_annotated, tiny_backbone, run / "run"), cwd=run)
     output = result.stdout + result.stderr
     assert result.returncode == 0, output[-4000:]
     return run / "run" / "checkpoints" / "last" / "pretrained_model", output
-
-
-def policy_features(image_size: int = 64, cameras=(THIRD, WRIST), state_dim: int = 8) -> dict:
-    features = {key: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)) for key in cameras}
-    features["observation.state"] = PolicyFeature(FeatureType.STATE, (state_dim,))
-    return features
 
 
 @pytest.fixture

@@ -6,11 +6,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import THIRD, policy_features
-from helpers import env_observation, raw_training_batch, training_batch
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy, check_dataset_fits
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from tests.support.batches import THIRD, env_observation, policy_features, raw_training_batch, training_batch
 
 
 def test_missing_camera_in_the_features_mentions_rename_map(make_config):
@@ -67,8 +66,9 @@ def test_cot_rows_missing_while_plan_is_on(make_config, stats):
 
 
 def test_dataset_without_cot_columns_is_rejected_before_training(make_config, tmp_path):
-    from datasets_for_tests import build_dataset
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from tests.support.tiny_datasets import build_dataset
 
     root = build_dataset(tmp_path / "plain", episodes=1, frames=4, with_cot=False)
     meta = LeRobotDatasetMetadata("local/cotinyvla_test", root=root)
@@ -143,8 +143,9 @@ def test_a_checkpoint_missing_a_tensor_or_holding_a_stray_one_is_refused_naming_
 
 
 def test_a_paraphrase_probability_without_paraphrases_to_swap_in_is_refused(make_config, tmp_path):
-    from datasets_for_tests import build_dataset
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from tests.support.tiny_datasets import build_dataset
 
     plain = LeRobotDatasetMetadata(
         "local/cotinyvla_test", root=build_dataset(tmp_path / "plain", frames=4, with_cot=False)

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import env_observation
 from lerobot.configs import PreTrainedConfig
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+from tests.support.batches import env_observation
 
 DATA = Path(__file__).parent / "data"
 

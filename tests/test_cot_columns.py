@@ -1,14 +1,18 @@
 """CoT and paraphrase columns: written atomically, read back per frame."""
 
+import errno
 import json
+import os
 
 import pyarrow.parquet as pq
 import pytest
-from datasets_for_tests import PLAN, build_dataset, think_for
 
+from lerobot_cotinyvla.data import cot_columns
 from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex, episode_rows, write_cot_columns
 from lerobot_cotinyvla.reasoning import GripperState, ReasoningFormatError, parse_plan, parse_think
+from tests.support.cot_labels import PLAN, think_text
+from tests.support.tiny_datasets import build_dataset
 
 
 def snapshot(root):
@@ -30,17 +34,27 @@ def test_labels_reach_lerobot_dataset_items(dataset_root):
     assert {row["style"] for row in item["language_persistent"]} == {"plan", "subtask", "task_aug"}
 
 
-def test_a_failed_write_leaves_the_dataset_as_it_was(tmp_path):
+def test_a_write_that_fails_part_way_leaves_the_dataset_as_it_was(tmp_path, monkeypatch):
+    """The write fails once its new data file and `meta/info.json` are staged beside the old ones (the disk
+    fills up as the first is synced): it removes them again, and the dataset is byte for byte as it was."""
     root = build_dataset(tmp_path / "ds", episodes=1, frames=4, with_cot=False)
     before = snapshot(root)
-    with pytest.raises(Exception):  # noqa: B017 - pyarrow's error type is not the point
-        write_cot_columns(root, {0: [{"role": "assistant", "content": object()}]})
+    synced = []
+
+    def disk_full(path):
+        synced.append(path.relative_to(root).as_posix())
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(cot_columns, "sync", disk_full)
+    with pytest.raises(OSError, match=os.strerror(errno.ENOSPC)) as failure:
+        write_cot_columns(root, {0: episode_rows(PLAN, [(0.0, think_text(1, GripperState.OPEN))], [])})
+    assert failure.value.errno == errno.ENOSPC and synced == ["data/chunk-000/file-000.parquet.tmp"]
     assert snapshot(root) == before
 
 
 def test_rows_are_validated_before_anything_is_written():
     with pytest.raises(ReasoningFormatError, match="outside the PLAN's steps"):
-        episode_rows(PLAN, [(0.0, think_for(4, GripperState.OPEN).replace("step 4", "step 9"))], [])
+        episode_rows(PLAN, [(0.0, think_text(4, GripperState.OPEN).replace("step 4", "step 9"))], [])
 
 
 def test_rule_teacher_labels_every_episode_with_ten_thinks(tmp_path):

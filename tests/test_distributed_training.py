@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
-from helpers import local_training_args, tiny_policy_args
-
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from tests.support import rank_probe
+from tests.support.cli_runs import local_training_args, tiny_policy_args
 
 TORCHRUN = str(Path(sys.executable).with_name("torchrun"))
 
@@ -34,7 +34,7 @@ def test_two_processes_keep_identical_parameters_draw_their_own_paraphrases_and_
         TORCHRUN,  # with --policy.device=cpu, Accelerate picks gloo; LeRobot resolves the world of 2 to DDP
         "--nproc-per-node=2",
         f"--master-port={free_port()}",
-        str(Path(__file__).with_name("rank_probe.py")),
+        rank_probe.__file__,
         str(probe),
         *tiny_policy_args(tiny_backbone),
         *local_training_args(dataset_root),

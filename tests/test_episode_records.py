@@ -9,35 +9,17 @@ import json
 import av
 import numpy as np
 import pytest
-from helpers import PLAN, think_text
-from test_report import write_eval_info
 
 from lerobot_cotinyvla.eval.episode_records import EpisodeOutcome, EpisodeRecorder, read_records
 from lerobot_cotinyvla.eval.think_video import ThinkVideoSelection
-from lerobot_cotinyvla.policy.inference.records import STAGES, ChunkRecord, publish_chunk
+from lerobot_cotinyvla.policy.inference.records import publish_chunk
 from lerobot_cotinyvla.reasoning import GripperState, format_plan
 from lerobot_cotinyvla.report.files import report_json, report_markdown
 from lerobot_cotinyvla.report.report import build_report
+from tests.support.cot_labels import PLAN, think_text
+from tests.support.eval_outputs import chunk, write_eval_info
 
 OPEN_GAP, CLOSED_GAP = 0.08, 0.01  # metres between the fingers: OPEN and CLOSED by the teacher's thresholds
-
-
-def chunk(step: int, think: str | None, malformed: bool = False, truncated: bool = False) -> ChunkRecord:
-    return ChunkRecord(
-        step=step,
-        plan=format_plan(PLAN),
-        think=think,
-        think_ids=None,
-        generated_tokens=5,
-        forward_passes=2,
-        truncated=truncated,
-        malformed=malformed,
-        initial=step == 0,
-        seconds=0.5,
-        stage_seconds=dict.fromkeys(STAGES, 0.1),
-        streamed_frame_seconds=0.0,
-        peak_memory_bytes=None,
-    )
 
 
 def outcome(task_id: int, episode: int, success: bool, steps: int = 24) -> EpisodeOutcome:
@@ -83,7 +65,7 @@ def test_a_record_joins_the_slots_chunks_to_its_episode_and_parses_the_think(rec
     assert [c["step"] for c in record["chunks"]] == [0, 8, 16, 24]
     assert record["plan"] == format_plan(PLAN) and record["plan_steps"] == len(PLAN)
     first = record["chunks"][0]
-    assert first["think_parsed"] == {"phase_step": 1, "phase": PLAN[0], "gripper": "OPEN", "next": "lift the bowl"}
+    assert first["think_parsed"] == {"phase_step": 1, "phase": PLAN[0], "gripper": "OPEN", "next": PLAN[1]}
     assert [c["gripper_measured"] for c in record["chunks"]] == ["OPEN", "CLOSED", "CLOSED", "CLOSED"]
     assert read_records(recorder.root) == [record]  # appended as the episode ended
 

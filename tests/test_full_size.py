@@ -6,11 +6,10 @@ from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.vla_model import CoTinyVLAModel
+from tests.support.batches import policy_features
 
 
 def test_full_size_architecture_has_the_papers_parameter_count(tiny_backbone):
-    from conftest import policy_features
-
     config = CoTinyVLAConfig(
         backbone=str(tiny_backbone),
         backbone_architecture="qwen3.5-0.8b",

@@ -8,10 +8,10 @@ The CPU cannot record CUDA graphs; it checks what they need: one graph traced wi
 import pytest
 import torch
 import torch._dynamo
-from helpers import THIRD, WRIST, env_observation
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from tests.support.batches import THIRD, WRIST, env_observation
 
 TASKS = ("pick up the bowl", "put the bowl on the plate")
 

@@ -6,13 +6,13 @@ datasets are labelled 10 fps but hold one row per 20 Hz step); only `dataset_fps
 
 import pytest
 import torch
-from datasets_for_tests import build_dataset
-from helpers import env_observation
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from tests.support.batches import env_observation
+from tests.support.tiny_datasets import build_dataset
 
 ROWS = 40
 DUE_ROW = 30  # late enough that no window offset is clamped at the episode start

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from chat_server import ScriptedTeacher, serve
-from datasets_for_tests import build_dataset
 
 from lerobot_cotinyvla.data.annotate import annotate, teacher_labeller
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.data.http_teacher import TeacherEndpoint, TeacherError, VisionLanguageTeacher
 from lerobot_cotinyvla.reasoning import GripperState, parse_think
+from tests.support.chat_server import ScriptedTeacher, serve
+from tests.support.tiny_datasets import build_dataset
 
 FRAME = np.zeros((16, 16, 3), dtype=np.uint8)
 STATE = np.array([0, 0, 0, 0, 0, 0, 0.04, -0.04], dtype=np.float32)
@@ -185,7 +185,7 @@ def test_a_journal_of_another_served_model_is_not_resumed(server, tmp_path):
 
 
 def test_an_so101_datasets_prompts_describe_the_so101_and_nothing_of_libero(server, tmp_path):
-    from datasets_for_tests import build_so101_dataset
+    from tests.support.tiny_datasets import build_so101_dataset
 
     teacher, url = server()
     root = build_so101_dataset(tmp_path / "so101", episodes=1, frames=16)

@@ -1,4 +1,5 @@
-"""Hub publishing offline: the network is the only fake (`fake_hub.py`); uploads and downloads are real code."""
+"""Hub publishing offline: the network is the only fake (`tests/support/fake_hub.py`); uploads and downloads are
+real code."""
 
 from __future__ import annotations
 
@@ -11,12 +12,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from fake_hub import FakeHub
-from helpers import env_observation, tiny_policy_args
 
 from lerobot_cotinyvla.cli import main as cotinyvla
 from lerobot_cotinyvla.policy.hub import model_card
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from tests.support import fake_hub
+from tests.support.batches import env_observation
+from tests.support.cli_runs import tiny_policy_args
+from tests.support.fake_hub import FakeHub
 
 REPO_ID = "you/cotinyvla-tiny"
 
@@ -30,6 +33,7 @@ def pushed(tmp_path_factory, tiny_backbone, dataset_root):
         *tiny_policy_args(tiny_backbone),
         "--policy.push_to_hub=true",
         f"--policy.repo_id={REPO_ID}",
+        "--policy.private=true",
         "--dataset.repo_id=local/cotinyvla_test",
         f"--dataset.root={dataset_root}",
         "--batch_size=2",
@@ -40,9 +44,8 @@ def pushed(tmp_path_factory, tiny_backbone, dataset_root):
         f"--output_dir={work / 'run'}",
     ]
     env = dict(os.environ, HF_HUB_OFFLINE="1")
-    script = Path(__file__).with_name("fake_hub.py")
     result = subprocess.run(
-        [sys.executable, str(script), str(hub.cache), *args], cwd=work, env=env, capture_output=True, text=True
+        [sys.executable, fake_hub.__file__, str(hub.cache), *args], cwd=work, env=env, capture_output=True, text=True
     )
     assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
     assert f"Model pushed to https://huggingface.co/{REPO_ID}" in result.stdout + result.stderr
@@ -56,6 +59,8 @@ def files_under(folder: Path) -> set[str]:
 def test_lerobot_train_pushes_every_file_the_checkpoint_has(pushed):
     hub, checkpoint = pushed
     assert files_under(hub.snapshot(REPO_ID)) == files_under(checkpoint) | {"README.md"}
+    # Each of LeRobot's four pushes makes sure of the repo first: private, as `--policy.private` asks.
+    assert hub.created_repos() == [{"repo_id": REPO_ID, "repo_type": "model", "private": True, "exist_ok": True}] * 4
     commits = hub.commits()
     # LeRobot's publish: the policy, its two processors, then the card and train config; all on `main`.
     assert [(c["repo_id"], c["repo_type"], c["revision"], c["path_in_repo"]) for c in commits] == [
@@ -120,6 +125,8 @@ def test_cotinyvla_push_uploads_an_earlier_checkpoint_with_its_report(pushed, tm
     assert files_under(hub.snapshot("you/earlier")) == files_under(checkpoint) | {"README.md"}
     card = (hub.snapshot("you/earlier") / "README.md").read_text()
     assert "| libero_spatial | 3/4 |" in card and "No evaluation results" not in card
+    # A public repo, or the one already there (a push over an earlier push is the next test).
+    assert hub.created_repos() == [{"repo_id": "you/earlier", "repo_type": "model", "private": None, "exist_ok": True}]
     (commit,) = hub.commits()  # one commit: weights, processors, backbone files and card together
     assert (commit["repo_type"], commit["revision"], commit["path_in_repo"]) == ("model", None, None)
     assert commit["delete_patterns"] is None and set(commit["files"]) == files_under(checkpoint) | {"README.md"}
@@ -139,6 +146,15 @@ def test_cotinyvla_push_over_a_lerobot_train_push_gives_the_repo_its_card(pushed
         assert (snapshot / name).read_bytes() == (checkpoint / name).read_bytes(), name
 
 
+def test_cotinyvla_push_private_creates_the_repo_private(pushed, tmp_path, monkeypatch):
+    _, checkpoint = pushed
+    hub = FakeHub(tmp_path / "cache")
+    hub.install(monkeypatch)
+    cotinyvla(["push", str(checkpoint), "you/private", "--private"])
+    assert [(repo["repo_id"], repo["private"]) for repo in hub.created_repos()] == [("you/private", True)]
+    assert files_under(hub.snapshot("you/private")) == files_under(checkpoint) | {"README.md"}
+
+
 def test_push_refuses_what_is_not_a_checkpoint_and_uploads_nothing(pushed, tmp_path, monkeypatch, capsys):
     _, checkpoint = pushed
     hub = FakeHub(tmp_path / "cache")
@@ -149,4 +165,4 @@ def test_push_refuses_what_is_not_a_checkpoint_and_uploads_nothing(pushed, tmp_p
     with pytest.raises(SystemExit):
         cotinyvla(["push", str(checkpoint), "you/x", "--report", str(tmp_path)])
     assert "--report" in capsys.readouterr().err
-    assert hub.commits() == []
+    assert hub.commits() == [] and hub.created_repos() == []

@@ -2,7 +2,6 @@
 
 import pytest
 import torch
-from helpers import THIRD, WRIST, env_observation, raw_training_batch, training_batch
 from transformers.integrations.sdpa_attention import sdpa_attention_forward
 from transformers.models.qwen3_5.modeling_qwen3_5 import torch_recurrent_gated_delta_rule
 
@@ -18,6 +17,7 @@ from lerobot_cotinyvla.policy.processor_cotinyvla import (
 )
 from lerobot_cotinyvla.policy.vla_model import StreamInputs
 from lerobot_cotinyvla.reasoning import GripperState, parse_think
+from tests.support.batches import THIRD, WRIST, env_observation, raw_training_batch, training_batch
 
 TASK = "pick up the black bowl next to the ramekin and place it on the plate"
 GIVEN_PLAN = "1. reach the bowl\n2. grasp the bowl\n3. place the bowl"

@@ -12,9 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import policy_features
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
-from helpers import local_training_args, tiny_policy_args
 from lerobot.envs.factory import descriptor_features, make_env, make_env_pre_post_processors
 from lerobot.envs.utils import env_to_policy_features, prepare_canonical_observation, preprocess_observation
 
@@ -31,6 +29,8 @@ from lerobot_cotinyvla.envs.kitchen import (
 )
 from lerobot_cotinyvla.reasoning import GripperState
 from lerobot_cotinyvla.robot_profiles import FRANKA_KITCHEN
+from tests.support.batches import policy_features
+from tests.support.cli_runs import local_training_args, tiny_policy_args
 
 MICROWAVE, LIGHT_SWITCH = 0, 1
 SIZE = 48

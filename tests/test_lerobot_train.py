@@ -11,24 +11,8 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import local_training_args, tiny_policy_args
 
-LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))
-
-
-def run(args: list[str], cwd: Path) -> str:
-    env = dict(os.environ, HF_HUB_OFFLINE="1")
-    result = subprocess.run([LEROBOT_TRAIN, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
-    output = result.stdout + result.stderr
-    assert result.returncode == 0, output[-4000:]
-    return output
-
-
-def logged(output: str, key: str, lines: int) -> list[float]:
-    """The values of ``key`` on lerobot-train's log lines; there must be one per logged step."""
-    values = [float(v) for v in re.findall(rf"{key}:([0-9.]+)", output)]
-    assert len(values) == lines, f"{key}: expected on {lines} log line(s), found {len(values)}"
-    return values
+from tests.support.cli_runs import LEROBOT_TRAIN, local_training_args, logged, run_lerobot_train, tiny_policy_args
 
 
 def test_policy_type_is_discovered_in_a_fresh_process():
@@ -54,7 +38,7 @@ def test_the_plugin_module_registers_every_processor_step_a_checkpoint_names():
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, tiny_backbone, dataset_root):
     work = tmp_path_factory.mktemp("train")
-    output = run(
+    output = run_lerobot_train(
         [
             "--policy.type=cotinyvla",
             f"--policy.backbone={tiny_backbone}",
@@ -89,7 +73,7 @@ def test_checkpoint_holds_the_tokenizer_and_backbone_architecture(trained):
 def test_checkpoint_trains_on_with_policy_path(trained, dataset_root, tmp_path):
     work, _ = trained
     checkpoint = work / "run" / "checkpoints" / "last" / "pretrained_model"
-    output = run(
+    output = run_lerobot_train(
         [
             f"--policy.path={checkpoint}",
             "--steps=2",
@@ -106,7 +90,7 @@ def test_checkpoint_trains_on_with_policy_path(trained, dataset_root, tmp_path):
 def test_resume_continues_from_the_last_step(trained):
     work, _ = trained
     config = work / "run" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-    output = run([f"--config_path={config}", "--resume=true", "--steps=5"], cwd=work)
+    output = run_lerobot_train([f"--config_path={config}", "--resume=true", "--steps=5"], cwd=work)
     steps = [int(s) for s in re.findall(r"step:(\d+) ", output)]
     assert steps == [4, 5]
     from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
@@ -119,7 +103,7 @@ def test_resume_continues_from_the_last_step(trained):
 def test_bfloat16_training_keeps_float32_weights_that_every_step_moves(tmp_path, tiny_backbone, dataset_root):
     from safetensors.torch import load_file
 
-    run(
+    run_lerobot_train(
         [
             *tiny_policy_args(tiny_backbone),
             "--policy.dtype=bfloat16",
@@ -195,13 +179,13 @@ def killed_after_step(args: list[str], step: int, cwd: Path) -> None:
 def test_resume_after_sigkill_reaches_the_parameters_of_an_uninterrupted_run(tmp_path, tiny_backbone, dataset_root):
     from safetensors.torch import load_file
 
-    run(train_args(tiny_backbone, dataset_root, tmp_path / "straight"), cwd=tmp_path)
+    run_lerobot_train(train_args(tiny_backbone, dataset_root, tmp_path / "straight"), cwd=tmp_path)
     interrupted = train_args(tiny_backbone, dataset_root, tmp_path / "killed")
     killed_after_step(interrupted, step=6, cwd=tmp_path)
     checkpoints = tmp_path / "killed" / "checkpoints"
     assert sorted(p.name for p in checkpoints.iterdir() if p.name != "last") == ["000004"]  # killed mid-run
     config = checkpoints / "last" / "pretrained_model" / "train_config.json"
-    output = run([f"--config_path={config}", "--resume=true"], cwd=tmp_path)
+    output = run_lerobot_train([f"--config_path={config}", "--resume=true"], cwd=tmp_path)
     assert [int(s) for s in re.findall(r"step:(\d+) ", output)] == [5, 6, 7, 8]
 
     straight, resumed = (
@@ -226,7 +210,7 @@ def test_lora_trains_adapters_and_heads_and_its_checkpoint_reloads(trained, data
 
     work, _ = trained
     base = work / "run" / "checkpoints" / "last" / "pretrained_model"
-    output = run(
+    output = run_lerobot_train(
         [
             f"--policy.path={base}",
             "--peft.method_type=LORA",  # CoTinyVLA's default target modules: none named here
@@ -283,9 +267,11 @@ def test_a_resumed_lora_run_continues_its_own_paraphrase_draws(trained, dataset_
     work, _ = trained  # its base checkpoint was saved at step 3
     base = work / "run" / "checkpoints" / "last" / "pretrained_model"
     lora = [f"--policy.path={base}", "--peft.method_type=LORA", "--peft.r=4", "--save_freq=2"]
-    run([*lora, "--steps=2", f"--output_dir={tmp_path / 'lora'}", *local_training_args(dataset_root)], cwd=tmp_path)
+    run_lerobot_train(
+        [*lora, "--steps=2", f"--output_dir={tmp_path / 'lora'}", *local_training_args(dataset_root)], cwd=tmp_path
+    )
     config = tmp_path / "lora" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-    output = run([f"--config_path={config}", "--resume=true", "--steps=4"], cwd=tmp_path)
+    output = run_lerobot_train([f"--config_path={config}", "--resume=true", "--steps=4"], cwd=tmp_path)
     assert [int(s) for s in re.findall(r"step:(\d+) ", output)] == [3, 4]
     adapter = tmp_path / "lora" / "checkpoints" / "000004" / "pretrained_model"
     policy_config = PreTrainedConfig.from_pretrained(adapter)

@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 import yaml
 from lerobot.envs.configs import LiberoPlusEnvConfig
-from test_report import write_eval_info
 
 from lerobot_cotinyvla.envs.libero_plus import (
     installed_metadata,
@@ -25,6 +24,7 @@ from lerobot_cotinyvla.envs.libero_plus import (
 from lerobot_cotinyvla.report.files import LIBERO_PLUS_FILES, report_markdown, write_report
 from lerobot_cotinyvla.report.report import build_report
 from lerobot_cotinyvla.report.statistics import difference_interval, load_published_results
+from tests.support.eval_outputs import write_eval_info
 
 METADATA = Path(__file__).resolve().parents[2] / "shared" / "reference" / "libero-plus" / "task_classification.json"
 pytestmark = pytest.mark.skipif(not METADATA.is_file(), reason=f"needs LIBERO-Plus's task metadata at {METADATA}")

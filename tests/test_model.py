@@ -4,13 +4,14 @@ from dataclasses import asdict
 
 import pytest
 import torch
-from helpers import PLAN, THIRD, WRIST, env_observation, raw_training_batch, think_text, training_batch
 from lerobot.optim import AdamWConfig
 
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 from lerobot_cotinyvla.policy.scheduler import WarmupRatioSchedulerConfig
 from lerobot_cotinyvla.reasoning import GripperState
+from tests.support.batches import THIRD, WRIST, env_observation, policy_features, raw_training_batch, training_batch
+from tests.support.cot_labels import PLAN, think_text
 
 
 def build(make_config, stats, **overrides):
@@ -49,12 +50,13 @@ def test_reasoning_targets_are_the_span_contents_and_closing_delimiters(make_con
 
 
 def test_lm_loss_depends_on_the_cot_text(make_config, stats):
+    """The reasoning CE is taken on the THINK's tokens: another THINK, another CE. (The action query comes after
+    the THINK and attends to it, so the action L1 is no constant of the text either.)"""
     policy, pre, _ = build(make_config, stats, paraphrase_prob=0.0)
     policy.eval()
     _, first = policy.forward(training_batch(pre, raw_training_batch(think=think_text(2))))
     _, second = policy.forward(training_batch(pre, raw_training_batch(think=think_text(4, GripperState.OPEN))))
     assert first["reasoning_ce"] != pytest.approx(second["reasoning_ce"], rel=1e-4)
-    assert first["action_l1"] == pytest.approx(second["action_l1"], rel=1e-4)
 
 
 def test_padded_actions_do_not_enter_the_action_loss(make_config, stats):
@@ -101,8 +103,6 @@ def test_both_views_interleave_third_and_wrist_frames_by_time(make_config, stats
     ],
 )
 def test_ablation_switches_change_the_stream(make_config, stats, overrides, images, present, absent):
-    from conftest import policy_features
-
     if overrides.get("input_features", 1) is None:
         camera = THIRD if overrides["views"] == "third" else WRIST
         overrides = dict(overrides, input_features=policy_features(cameras=(camera,)))
@@ -138,14 +138,30 @@ def test_paraphrase_draws_depend_on_the_sample_the_step_and_the_rank(make_config
 
 
 def test_a_checkpoint_of_a_training_run_restores_the_step_of_its_paraphrase_draws(make_config, stats, tmp_path):
-    policy, _, _ = build(make_config, stats)
-    for _ in range(5):
-        policy.update()  # what lerobot-train calls after every optimizer step
-    checkpoint = tmp_path / "checkpoints" / "000005"
-    policy.save_pretrained(checkpoint / "pretrained_model")
-    (checkpoint / "training_state").mkdir()
-    (checkpoint / "training_state" / "training_step.json").write_text('{"step": 5}')
-    assert CoTinyVLAPolicy.from_pretrained(checkpoint / "pretrained_model").training_streams.step == 5
+    """lerobot-train calls `update` after every optimizer step and writes its checkpoints with LeRobot's
+    `save_checkpoint`, the loop's step in `training_state/`: the policy loaded from one draws the run's next
+    paraphrases, not a fresh policy's."""
+    from lerobot.common.train_utils import get_step_checkpoint_dir, save_checkpoint
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+
+    policy, _, _ = build(make_config, stats, paraphrase_prob=0.8)
+    run = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/cotinyvla_test"), policy=policy.config, steps=5)
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    for _ in range(run.steps):
+        policy.update()
+    checkpoint = get_step_checkpoint_dir(tmp_path, run.steps, run.steps)
+    save_checkpoint(checkpoint, run.steps, run, policy, optimizer)
+    restored = CoTinyVLAPolicy.from_pretrained(checkpoint / "pretrained_model")
+    fresh, _, _ = build(make_config, stats, paraphrase_prob=0.8)
+
+    def draws(loaded: CoTinyVLAPolicy) -> list[str]:
+        paraphrases = [f"paraphrase {k}" for k in range(20)]
+        return [loaded.training_streams.instruction("task", paraphrases, index, rank=0) for index in range(50)]
+
+    restored_step, trained_step = restored.training_streams.step, policy.training_streams.step
+    assert restored_step == trained_step == run.steps
+    assert draws(restored) == draws(policy) != draws(fresh)
 
 
 def test_an_observation_asked_for_twice_joins_the_frame_history_once(make_config, stats):

@@ -9,8 +9,8 @@ high.
 
 from __future__ import annotations
 
-from datasets_for_tests import build_dataset
-from test_lerobot_train import logged, run
+from tests.support.cli_runs import logged, run_lerobot_train
+from tests.support.tiny_datasets import build_dataset
 
 STEPS = 150
 # Measured (logged every 10 steps): action L1 0.67 -> 0.011 and reasoning CE 6.2 -> 0.22 at step 150.
@@ -20,7 +20,7 @@ REASONING_CE_BELOW = 0.5
 
 def test_tiny_policy_memorises_four_samples(tmp_path, tiny_backbone):
     root = build_dataset(tmp_path / "four_frames", episodes=1, frames=4)
-    output = run(
+    output = run_lerobot_train(
         [
             "--policy.type=cotinyvla",
             f"--policy.backbone={tiny_backbone}",

@@ -8,11 +8,10 @@ import re
 import sys
 from pathlib import Path
 
-from datasets_for_tests import SO101_TASKS, build_so101_dataset
-from helpers import run_offline, so101_training_args
-
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.reasoning import GripperState, parse_plan, parse_think
+from tests.support.cli_runs import run_offline, so101_training_args
+from tests.support.tiny_datasets import SO101_TASKS, build_so101_dataset
 
 COTINYVLA = str(Path(sys.executable).with_name("cotinyvla"))
 LEROBOT_TRAIN = str(Path(sys.executable).with_name("lerobot-train"))

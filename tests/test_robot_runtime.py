@@ -2,7 +2,7 @@
 and with remote inference from LeRobot's policy server (`cotinyvla serve`) on localhost.
 
 The robot is a kinematic SO-101 registered through LeRobot's third-party robot plugins
-(`robot_plugins/lerobot_robot_kinematic_so101`); it records every observation and action it gets.
+(`support/robot_plugins/lerobot_robot_kinematic_so101`); it records every observation and action it gets.
 """
 
 from __future__ import annotations
@@ -16,26 +16,24 @@ from lerobot.inference import ObservationSnapshot, PolicyRunner, SyncInferenceEn
 from lerobot.policies import make_pre_post_processors
 from lerobot.policies.utils import prepare_observation_for_inference
 from lerobot.processor import transition_to_prediction
-from robot_runtime import (
-    CAMERAS,
-    MOTOR_NAMES,
+
+from lerobot_cotinyvla.errors import InputError
+from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
+from lerobot_cotinyvla.policy.robot_run import check_robot_names, deployment_features
+from tests.support.robot_plugins.lerobot_robot_kinematic_so101 import SO101_MOTORS, render_view
+from tests.support.robot_runtime import (
     SEMANTICS,
-    SO101_MOTORS,
     TASK,
     action_times,
     chunk_lines,
     plugin_environment,
     policy_server,
-    render_view,
     robot_record,
     run_remote_rollout,
     run_rollout,
     so101_checkpoint,
 )
-
-from lerobot_cotinyvla.errors import InputError
-from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
-from lerobot_cotinyvla.policy.robot_run import check_robot_names, deployment_features
+from tests.support.tiny_datasets import SO101_CAMERAS, SO101_JOINT_NAMES
 
 # LeRobot's remote rollout faults when a chunk's turnaround exceeds the chunk's 8 actions; this CPU takes
 # up to a second or two per chunk, so the remote runs control at 2 Hz (4 s per chunk).
@@ -83,8 +81,8 @@ def load(checkpoint, **overrides) -> tuple[CoTinyVLAPolicy, object, object]:
 def robot_frame(observed: dict[str, float], state_names: list[str]) -> dict[str, np.ndarray]:
     """What LeRobot builds from the robot's observation: the state in ``state_names`` order, the two views."""
     frame = {"observation.state": np.array([observed[name] for name in state_names], dtype=np.float32)}
-    pose = [observed[name] for name in MOTOR_NAMES]
-    for key in CAMERAS:
+    pose = [observed[name] for name in SO101_JOINT_NAMES]
+    for key in SO101_CAMERAS:
         frame[key] = render_view(key.rsplit(".", 1)[-1], pose, 64)
     return frame
 
@@ -142,11 +140,11 @@ def test_rollout_gives_each_motor_its_own_command_on_a_robot_with_another_motor_
 
 def test_a_robot_with_other_motor_names_is_refused_naming_them(so101):
     config = CoTinyVLAPolicy.config_class.from_pretrained(so101[0])
-    renamed = ["joint1.pos", *MOTOR_NAMES[1:]]
+    renamed = ["joint1.pos", *SO101_JOINT_NAMES[1:]]
     with pytest.raises(InputError, match=r"^action: the robot has \['joint1.pos'.*missing \['shoulder_pan.pos'\], "):
-        check_robot_names(config, MOTOR_NAMES, renamed)
+        check_robot_names(config, SO101_JOINT_NAMES, renamed)
     with pytest.raises(InputError, match=r"^observation.state: .*not in the checkpoint \['joint1.pos'\]"):
-        check_robot_names(config, renamed, MOTOR_NAMES)
+        check_robot_names(config, renamed, SO101_JOINT_NAMES)
 
 
 def test_the_policy_server_refuses_a_deployment_whose_state_names_are_in_another_order(so101):
@@ -154,7 +152,7 @@ def test_the_policy_server_refuses_a_deployment_whose_state_names_are_in_another
     checkpoint's, in its order, as the robot's must then be."""
     policy, preprocessor, postprocessor = load(so101[0])
     features, action = deployment_features(policy.config, SEMANTICS)
-    swapped = [MOTOR_NAMES[2], MOTOR_NAMES[1], MOTOR_NAMES[0], *MOTOR_NAMES[3:]]
+    swapped = [SO101_JOINT_NAMES[2], SO101_JOINT_NAMES[1], SO101_JOINT_NAMES[0], *SO101_JOINT_NAMES[3:]]
     features = [dataclasses.replace(f, names=swapped) if f.name == "observation.state" else f for f in features]
     with pytest.raises(InputError, match=r"^observation.state: the robot has \['elbow_flex.pos', .*another order"):
         PolicyRunner(
@@ -192,13 +190,13 @@ def test_sync_inference_shows_each_chunks_plan_and_think_keyed_as_lerobot_displa
         preprocessor,
         postprocessor,
         dataset_features={},  # read by text queries only
-        ordered_action_keys=MOTOR_NAMES,
+        ordered_action_keys=SO101_JOINT_NAMES,
         task=TASK,
         device="cpu",
         robot_type="kinematic_so101",
     )
-    observed = dict.fromkeys(MOTOR_NAMES, 0.0) | {"gripper.pos": 50.0}
-    steps = [engine.get_action(robot_frame(observed, MOTOR_NAMES)) for _ in range(9)]
+    observed = dict.fromkeys(SO101_JOINT_NAMES, 0.0) | {"gripper.pos": 50.0}
+    steps = [engine.get_action(robot_frame(observed, SO101_JOINT_NAMES)) for _ in range(9)]
     with_prediction = [i for i, step in enumerate(steps) if not isinstance(step, torch.Tensor)]
     assert with_prediction == [0, 8]  # the two chunks' first actions
     chunks = policy.chunk_records[0]
@@ -208,7 +206,7 @@ def test_sync_inference_shows_each_chunks_plan_and_think_keyed_as_lerobot_displa
 
 
 def test_predicting_the_reasoning_leaves_the_actions_unchanged(so101):
-    frame = robot_frame(dict.fromkeys(MOTOR_NAMES, 10.0), MOTOR_NAMES)
+    frame = robot_frame(dict.fromkeys(SO101_JOINT_NAMES, 10.0), SO101_JOINT_NAMES)
     outputs = []
     for predict_reasoning in (False, True):
         policy, preprocessor, _ = load(so101[0], predict_reasoning=predict_reasoning)
@@ -230,7 +228,7 @@ def test_the_policy_server_keeps_a_sessions_frame_history_and_reset_clears_it(ti
     )
 
     def request(positions: float) -> torch.Tensor:
-        frame = robot_frame(dict.fromkeys(MOTOR_NAMES, positions), MOTOR_NAMES)
+        frame = robot_frame(dict.fromkeys(SO101_JOINT_NAMES, positions), SO101_JOINT_NAMES)
         return runner.predict(ObservationSnapshot(frame, 0.0, TASK)).canonical_actions
 
     alone = request(30.0)

@@ -11,7 +11,6 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-from helpers import run_lerobot_eval
 from rapidfuzz.distance import Levenshtein
 
 from lerobot_cotinyvla.envs.libero import prepare_libero
@@ -23,6 +22,7 @@ from lerobot_cotinyvla.eval.episode_records import read_records
 from lerobot_cotinyvla.report.files import report_markdown
 from lerobot_cotinyvla.report.report import build_report
 from lerobot_cotinyvla.report.runs import OFFLINE_SUITE
+from tests.support.cli_runs import run_lerobot_eval
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"

@@ -3,10 +3,10 @@ in training and in a reloaded checkpoint's evaluation alike; an entry without a 
 
 import pytest
 import torch
-from helpers import env_observation, raw_training_batch, training_batch
 from lerobot.processor import PolicyProcessorPipeline
 
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from tests.support.batches import env_observation, raw_training_batch, training_batch
 
 STATE = "observation.state"
 

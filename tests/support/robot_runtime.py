@@ -27,17 +27,13 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.modeling_cotinyvla import CoTinyVLAPolicy
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
+from tests.support.robot_plugins.lerobot_robot_kinematic_so101 import SO101_MOTORS
+from tests.support.tiny_datasets import SO101_CAMERAS, SO101_JOINT_NAMES
 
-TESTS = Path(__file__).parent
-PLUGINS = TESTS / "robot_plugins"
-sys.path.insert(0, str(PLUGINS))
-
-from lerobot_robot_kinematic_so101 import SO101_MOTORS, render_view  # noqa: E402, F401  (the tests' too)
-
+# The robot's processes import the plugin as an installed `lerobot_robot_*` package: from this folder.
+PLUGINS = Path(__file__).parent / "robot_plugins"
 BIN = Path(sys.executable).parent
 FPS = 30
-CAMERAS = ("observation.images.front", "observation.images.wrist")
-MOTOR_NAMES = [f"{motor}.pos" for motor in SO101_MOTORS]
 TASK = "pick up the red cube and place it in the box"
 # The remote deployment and its robot/action convention, which the robot's rollout repeats.
 DEPLOYMENT, SEMANTICS = "so101", "kinematic_so101/joint_positions"
@@ -51,7 +47,7 @@ def so101_checkpoint(folder: Path, backbone: Path, frames_per_view: int = 1, ima
 
     One frame per view by default: the tests' rollouts then take a few chunks in seconds on a busy CPU (with
     the paper's 8, every control step feeds a frame pair into the next chunk's stream)."""
-    features = {key: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)) for key in CAMERAS}
+    features = {key: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)) for key in SO101_CAMERAS}
     features["observation.state"] = PolicyFeature(FeatureType.STATE, (6,))
     config = CoTinyVLAConfig(
         backbone=str(backbone),
@@ -59,8 +55,8 @@ def so101_checkpoint(folder: Path, backbone: Path, frames_per_view: int = 1, ima
         push_to_hub=False,
         input_features=features,
         output_features={"action": PolicyFeature(FeatureType.ACTION, (6,))},
-        third_person_camera=CAMERAS[0],
-        wrist_camera=CAMERAS[1],
+        third_person_camera=SO101_CAMERAS[0],
+        wrist_camera=SO101_CAMERAS[1],
         image_size=image_size,
         frames_per_view=frames_per_view,
         env_fps=FPS,
@@ -70,7 +66,9 @@ def so101_checkpoint(folder: Path, backbone: Path, frames_per_view: int = 1, ima
         max_think_tokens=8,
         max_think_slot_tokens=2,
     )
-    config.set_dataset_feature_metadata({"observation.state": {"names": MOTOR_NAMES}, "action": {"names": MOTOR_NAMES}})
+    config.set_dataset_feature_metadata(
+        {"observation.state": {"names": SO101_JOINT_NAMES}, "action": {"names": SO101_JOINT_NAMES}}
+    )
     spread = torch.tensor([90.0, 90.0, 90.0, 90.0, 90.0, 50.0])
     middle = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 50.0])
     stats = {

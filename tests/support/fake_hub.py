@@ -5,9 +5,13 @@ Everything else is real: LeRobot's and our upload code build the folder and call
 own filter, under `path_in_repo`, on the branch `revision` names), a model card's validation (the Hub's
 `validate-yaml` endpoint: here its metadata must parse again), and `from_pretrained(repo_id,
 cache_dir=...)` under HF_HUB_OFFLINE=1 resolves the files of `main` through huggingface_hub's
-download code (`snapshot_download`, `hf_hub_download`) from that cache. Every commit is logged with the
-arguments that decide where its files land, for the tests to assert; an argument the fake does not
-implement fails the upload instead of being dropped.
+download code (`snapshot_download`, `hf_hub_download`) from that cache. The fake keeps the Hub's rules
+on the arguments it takes, with `HfApi`'s names and defaults: a repo of each `repo_type` is its own
+(`repo_type=None` is a model), an existing repo is an error unless `exist_ok`, an upload or a branch needs
+its repo (and an upload on another `revision`, its branch). Every repo creation and every commit is
+logged with the arguments that decide where and how its files land, for the tests to assert; an
+argument the fake does not implement fails the call instead of being dropped. There is no account:
+`token` is taken and unused.
 Run as a script, it installs the fake and then runs `lerobot-train` with the remaining arguments.
 """
 
@@ -21,6 +25,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from huggingface_hub import HfApi, RepoCard
+from huggingface_hub.constants import REPO_TYPES_URL_PREFIXES
 from huggingface_hub.hf_api import RepoUrl
 from huggingface_hub.utils import filter_repo_objects
 
@@ -28,26 +33,57 @@ ENDPOINT = "https://huggingface.co"
 CACHE_PREFIX = {"model": "models", "dataset": "datasets", "space": "spaces"}
 
 
+def repo_url(repo_id: str, repo_type: str | None) -> RepoUrl:
+    """The repo's address as the Hub gives it: a dataset's or a space's under its type's prefix."""
+    return RepoUrl(f"{ENDPOINT}/{REPO_TYPES_URL_PREFIXES.get(repo_type, '')}{repo_id}", endpoint=ENDPOINT)
+
+
 class FakeHub:
     def __init__(self, cache: Path):
         self.cache = Path(cache)
         self.log = self.cache / "uploads.jsonl"  # one line per commit: repo, where its files went, the files
+        self.repo_log = self.cache / "repos.jsonl"  # one line per create_repo call, with its arguments
 
     def repo_folder(self, repo_id: str, repo_type: str | None = None) -> Path:
+        if (repo_type or "model") not in CACHE_PREFIX:
+            raise ValueError(f"repo_type={repo_type!r}: expected one of {sorted(CACHE_PREFIX)} (or None, a model)")
         return self.cache / f"{CACHE_PREFIX[repo_type or 'model']}--{repo_id.replace('/', '--')}"
 
-    def snapshot(self, repo_id: str, revision: str = "main") -> Path:
-        folder = self.repo_folder(repo_id)
+    def existing_repo_folder(self, repo_id: str, repo_type: str | None) -> Path:
+        folder = self.repo_folder(repo_id, repo_type)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{repo_type or 'model'} repo {repo_id} does not exist (create_repo first)")
+        return folder
+
+    def snapshot(self, repo_id: str, revision: str = "main", repo_type: str | None = None) -> Path:
+        folder = self.repo_folder(repo_id, repo_type)
         return folder / "snapshots" / (folder / "refs" / revision).read_text()
 
     def commits(self) -> list[dict]:
         return [json.loads(line) for line in self.log.read_text().splitlines()] if self.log.is_file() else []
 
-    def create_repo(self, repo_id: str, **kwargs) -> RepoUrl:
-        return RepoUrl(f"{ENDPOINT}/{repo_id}", endpoint=ENDPOINT)
+    def created_repos(self) -> list[dict]:
+        """Every `create_repo` call, in order: its repo and the arguments that decide what the Hub makes (the
+        type as the Hub reads it: None is a model)."""
+        return [json.loads(line) for line in self.repo_log.read_text().splitlines()] if self.repo_log.is_file() else []
 
-    def create_branch(self, repo_id: str, *, branch: str, repo_type=None, exist_ok=False, revision=None) -> None:
-        refs = self.repo_folder(repo_id, repo_type) / "refs"
+    def create_repo(
+        self, repo_id: str, *, token=None, private: bool | None = None, repo_type=None, exist_ok: bool = False
+    ) -> RepoUrl:
+        folder = self.repo_folder(repo_id, repo_type)
+        entry = {"repo_id": repo_id, "repo_type": repo_type or "model", "private": private, "exist_ok": exist_ok}
+        self.cache.mkdir(parents=True, exist_ok=True)
+        with self.repo_log.open("a") as log:
+            log.write(json.dumps(entry) + "\n")
+        if folder.is_dir() and not exist_ok:  # the Hub answers 409 Conflict
+            raise FileExistsError(f"{repo_type or 'model'} repo {repo_id} exists (pass exist_ok=True)")
+        folder.mkdir(parents=True, exist_ok=True)
+        return repo_url(repo_id, repo_type)
+
+    def create_branch(
+        self, repo_id: str, *, branch: str, revision=None, token=None, repo_type=None, exist_ok=False
+    ) -> None:
+        refs = self.existing_repo_folder(repo_id, repo_type) / "refs"
         if (refs / branch).is_file():
             if not exist_ok:
                 raise FileExistsError(f"branch {branch} of {repo_id} exists")
@@ -61,6 +97,7 @@ class FakeHub:
         folder_path,
         path_in_repo=None,
         commit_message=None,
+        token=None,
         repo_type=None,
         revision=None,
         allow_patterns=None,
@@ -70,7 +107,7 @@ class FakeHub:
     ):
         if create_pr:
             raise NotImplementedError("the fake Hub has no pull requests")
-        folder, source = self.repo_folder(repo_id, repo_type), Path(folder_path)
+        folder, source = self.existing_repo_folder(repo_id, repo_type), Path(folder_path)
         branch = revision or "main"
         refs = folder / "refs" / branch
         if revision is not None and not refs.is_file():
@@ -103,7 +140,7 @@ class FakeHub:
         refs.write_text(commit)
         entry = {
             "repo_id": repo_id,
-            "repo_type": repo_type,
+            "repo_type": repo_type or "model",
             "revision": revision,
             "path_in_repo": path_in_repo,
             "delete_patterns": delete_patterns,
@@ -113,7 +150,7 @@ class FakeHub:
         }
         with self.log.open("a") as log:
             log.write(json.dumps(entry) + "\n")
-        return SimpleNamespace(repo_url=RepoUrl(f"{ENDPOINT}/{repo_id}", endpoint=ENDPOINT), oid=commit)
+        return SimpleNamespace(repo_url=repo_url(repo_id, repo_type), oid=commit)
 
     @staticmethod
     def validate_card(card: RepoCard, repo_type: str | None = None) -> None:

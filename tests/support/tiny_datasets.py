@@ -9,10 +9,12 @@ import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_cotinyvla.data.cot_columns import episode_rows, write_cot_columns
-from lerobot_cotinyvla.reasoning import GripperState, Think
+from lerobot_cotinyvla.reasoning import GripperState
+from tests.support.batches import THIRD, WRIST
+from tests.support.cot_labels import PLAN, think_text
+from tests.support.robot_plugins.lerobot_robot_kinematic_so101 import SO101_MOTORS
 
 TASKS = ["pick up the black bowl next to the ramekin and place it on the plate", "put the bowl on the stove"]
-PLAN = ["reach the bowl", "grasp the bowl", "move above the target", "release the bowl"]
 
 
 def libero_like_features(image_size: int, cameras: tuple[str, ...]) -> dict:
@@ -25,10 +27,6 @@ def libero_like_features(image_size: int, cameras: tuple[str, ...]) -> dict:
     return features
 
 
-def think_for(step: int, gripper: GripperState) -> str:
-    return Think(step, PLAN[step - 1], gripper, PLAN[min(step, len(PLAN) - 1)]).format()
-
-
 def build_dataset(
     root: Path,
     *,
@@ -36,7 +34,7 @@ def build_dataset(
     frames: int = 16,
     image_size: int = 64,
     fps: int = 20,
-    cameras: tuple[str, ...] = ("observation.images.image", "observation.images.image2"),
+    cameras: tuple[str, ...] = (THIRD, WRIST),
     with_cot: bool = True,
     seed: int = 0,
 ) -> Path:
@@ -64,7 +62,7 @@ def build_dataset(
         rows = {
             episode: episode_rows(
                 PLAN,
-                [(0.0, think_for(1, GripperState.OPEN)), (frames / fps / 2, think_for(3, GripperState.CLOSED))],
+                [(0.0, think_text(1, GripperState.OPEN)), (frames / fps / 2, think_text(3, GripperState.CLOSED))],
                 [f"could you {TASKS[episode % len(TASKS)]}", f"please {TASKS[episode % len(TASKS)]}"],
             )
             for episode in range(episodes)
@@ -74,7 +72,6 @@ def build_dataset(
 
 
 # `lerobot-record` with an SO-101 follower: one `<motor>.pos` entry per motor, in LeRobot's motor order.
-SO101_MOTORS = ["shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper"]
 SO101_JOINT_NAMES = [f"{motor}.pos" for motor in SO101_MOTORS]
 SO101_TASKS = ["grab the pink lego brick and put it in the box", "Pick up the red cube and place it on the plate."]
 SO101_CAMERAS = ("observation.images.front", "observation.images.wrist")

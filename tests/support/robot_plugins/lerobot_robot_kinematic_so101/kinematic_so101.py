@@ -13,7 +13,7 @@ import time
 import numpy as np
 from lerobot.robots.robot import Robot
 
-from lerobot_robot_kinematic_so101.config_kinematic_so101 import SO101_MOTORS, KinematicSO101Config
+from .config_kinematic_so101 import SO101_MOTORS, KinematicSO101Config
 
 VIEWS = ("front", "wrist")
 
