@@ -15,10 +15,13 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_cotinyvla.report.files import REPORT_FILES, write_report
+from lerobot_cotinyvla.eval.episode_records import RECORDS_FILE, EpisodeOutcome, episode_record
+from lerobot_cotinyvla.eval.run_folder import RECORDS_FOLDER
+from lerobot_cotinyvla.report.files import REPORT_FILES, report_markdown, write_report
 from lerobot_cotinyvla.report.report import build_report, libero_baselines
 from lerobot_cotinyvla.report.runs import load_run
 from lerobot_cotinyvla.report.statistics import difference_interval, mcnemar_exact, wilson_interval
+from tests.support.eval_outputs import write_eval_info
 
 COTINYVLA = str(Path(sys.executable).with_name("cotinyvla"))
 
@@ -29,31 +32,6 @@ COUNTS |= {("libero_10", 0): (4, 10), ("libero_10", 1): (6, 10)}
 
 def outcomes(successes: int, episodes: int) -> list[bool]:
     return [True] * successes + [False] * (episodes - successes)
-
-
-def write_eval_info(folder: Path, per_task: dict[tuple[str, int], list[bool]]) -> Path:
-    """An eval_info.json as `lerobot-eval` (eval_policy_all) writes it, tasks in the order given."""
-    folder.mkdir(parents=True, exist_ok=True)
-    tasks, groups = [], {}
-    for (suite, task_id), successes in per_task.items():
-        rewards = [float(s) for s in successes]
-        videos = [f"{folder}/videos/{suite}_{task_id}/eval_episode_{k}.mp4" for k in range(len(successes))]
-        metrics = {"sum_rewards": rewards, "max_rewards": rewards, "successes": successes, "video_paths": videos}
-        tasks.append({"task_group": suite, "task_id": task_id, "metrics": {**metrics, "predicted_video_paths": []}})
-        groups.setdefault(suite, []).extend(successes)
-
-    def aggregate(successes: list[bool]) -> dict:
-        rate = sum(successes) / len(successes)
-        return {"avg_sum_reward": rate, "avg_max_reward": rate, "pc_success": 100 * rate, "n_episodes": len(successes)}
-
-    everything = [s for successes in groups.values() for s in successes]
-    info = {
-        "per_task": tasks,
-        "per_group": {suite: aggregate(successes) for suite, successes in groups.items()},
-        "overall": {**aggregate(everything), "eval_s": 1.0, "eval_ep_s": 0.1},
-    }
-    (folder / "eval_info.json").write_text(json.dumps(info, indent=2))
-    return folder
 
 
 @pytest.fixture
@@ -113,18 +91,115 @@ def test_success_tables_give_every_task_suite_and_the_run_its_count_and_wilson_i
     assert expected_row("libero_spatial", "all", 26, 30)["wilson"] == [70.3, 94.7]  # the Wilson formula, not Wald
 
 
-def test_margin_is_the_run_against_the_printed_rate_of_500_episodes(run):
+# The standard LIBERO table's protocol (tab:standard): 10 tasks per suite, 50 trials each, episode k from init state k.
+TASKS, TRIALS = 10, 50
+# A run by that protocol on two suites: every Spatial episode succeeds, Long task t succeeds 50 - 2t times.
+COMPLETE = {("libero_spatial", t): outcomes(TRIALS, TRIALS) for t in range(TASKS)}
+COMPLETE |= {("libero_10", t): outcomes(TRIALS - 2 * t, TRIALS) for t in range(TASKS)}
+
+
+def write_records(folder: Path, per_task: dict[tuple[str, int], list[bool]], start=lambda task_id, k: (task_id, k)):
+    """The episode records `--env.records_dir` writes beside the run's eval_info.json, without chunks; ``start``
+    gives the (task, init state) that episode k of a task started from."""
+    records = []
+    for (suite, task_id), successes in per_task.items():
+        for k, success in enumerate(successes):
+            init_task, init_state = start(task_id, k)
+            outcome = EpisodeOutcome(suite, task_id, "a task", k, init_state, 7, success, 24, None, init_task)
+            records.append(json.dumps(episode_record(outcome, [], [])))
+    (folder / RECORDS_FOLDER).mkdir()
+    (folder / RECORDS_FOLDER / RECORDS_FILE).write_text("\n".join(records) + "\n")
+
+
+@pytest.fixture
+def complete_run(tmp_path) -> Path:
+    return write_eval_info(tmp_path / "complete", COMPLETE)
+
+
+def margins_section(markdown: str) -> list[str]:
+    """The lines of the report's margins section after its heading, up to the next section."""
+    lines = markdown.splitlines()
+    start = lines.index("## Margins over the paper's standard LIBERO table") + 1
+    end = next((i for i in range(start, len(lines)) if lines[i].startswith("## ")), len(lines))
+    return [line for line in lines[start:end] if line]
+
+
+def test_a_protocol_complete_run_gets_margins_against_the_printed_rate_of_500_episodes(complete_run):
+    report = build_report([str(complete_run)], baselines=["SwiftVLA"])
+    assert report.no_margins == []
+    spatial, long = (next(m for m in report.margins if m.suite == suite) for suite in ("libero_spatial", "libero_10"))
+    swiftvla = {"libero_spatial": 97.0, "libero_10": 88.4}  # tab:standard
+    assert (spatial.baseline, spatial.baseline_rate, long.baseline_rate) == ("SwiftVLA", *swiftvla.values())
+    long_successes = sum(TRIALS - 2 * t for t in range(TASKS))
+    for margin, successes in ((spatial, TASKS * TRIALS), (long, long_successes)):
+        rate = swiftvla[margin.suite]
+        expected = difference_interval(successes, TASKS * TRIALS, rate / 100 * TASKS * TRIALS, TASKS * TRIALS)
+        assert [margin.margin, margin.low, margin.high] == percents(*expected, places=2), margin.suite
+    assert spatial.margin == 3.0 and spatial.low < spatial.margin < spatial.high  # 500 of 500 keeps its width
+    cells = [line for line in margins_section(report_markdown(report)) if line.startswith("| SwiftVLA |")]
+    assert cells == [
+        f"| SwiftVLA | 97.0: +3.00 [{spatial.low:+.2f}, {spatial.high:+.2f}] | 88.4: {long.margin:+.2f} "
+        f"[{long.low:+.2f}, {long.high:+.2f}] |"
+    ]
+
+
+def test_a_quickstart_like_run_prints_no_margins_and_one_line_saying_why(tmp_path):
+    # The quickstart's evaluation: libero_spatial tasks 0 and 2, two episodes each from init states 0 and 1, all solved.
+    per_task = {("libero_spatial", 0): [True, True], ("libero_spatial", 2): [True, True]}
+    run = write_eval_info(tmp_path / "quickstart", per_task)
+    write_records(run, per_task)
+    write_report(build_report([str(run)]), tmp_path / "out")
+    section = margins_section((tmp_path / "out" / "report.md").read_text())
+    assert len(section) == 1, section
+    (line,) = section
+    assert line.startswith(f"- {run}, libero_spatial: no margins")
+    assert "2 of its 10 tasks" in line and "2 trials per task, not 50" in line and "init state k (first" not in line
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["margins"] == [] and [m["suite"] for m in report["no_margins"]] == ["libero_spatial"]
+
+
+@pytest.mark.parametrize(
+    ("how", "reason"),
+    [
+        ("task 9 missing", "9 of its 10 tasks"),
+        ("task 4 one trial short", "49 to 50 trials per task, not 50"),
+        (
+            "task 3 from init state k + 1",
+            "50 of 500 episodes not from their task's init state k (first: task 3 "
+            "episode 0 from task 3's init state 1)",
+        ),
+        (
+            "task 5 from task 6's init states",
+            "50 of 500 episodes not from their task's init state k (first: task 5 "
+            "episode 0 from task 6's init state 0)",
+        ),
+    ],
+)
+def test_a_run_off_the_protocol_in_one_condition_gets_the_reason_instead_of_margins(tmp_path, how, reason):
+    per_task = {task: successes for task, successes in COMPLETE.items() if task[0] == "libero_spatial"}
+    if how == "task 9 missing":
+        del per_task["libero_spatial", 9]
+    elif how == "task 4 one trial short":
+        per_task["libero_spatial", 4] = per_task["libero_spatial", 4][:-1]
+    run = write_eval_info(tmp_path / "run", per_task)
+
+    def start(task_id: int, k: int) -> tuple[int, int]:
+        if how == "task 3 from init state k + 1" and task_id == 3:
+            return task_id, k + 1
+        return (6 if how == "task 5 from task 6's init states" and task_id == 5 else task_id), k
+
+    write_records(run, per_task, start)
     report = build_report([str(run)], baselines=["SwiftVLA"])
-    spatial = next(m for m in report.margins if m.suite == "libero_spatial")
-    swiftvla_spatial = 97.0  # tab:standard
-    diff, low, high = difference_interval(26, 30, swiftvla_spatial / 100 * 500, 500)
-    assert (spatial.baseline, spatial.baseline_rate) == ("SwiftVLA", swiftvla_spatial)
-    assert [spatial.margin, spatial.low, spatial.high] == percents(diff, low, high, places=2) == [-10.33, -22.59, 1.92]
-    assert spatial.tasks == 3  # of the suite's 10, which the markdown says
+    assert report.margins == []
+    assert [(m.suite, m.reason) for m in report.no_margins] == [("libero_spatial", reason)]
+    assert margins_section(report_markdown(report)) == [
+        f"- {run}, libero_spatial: no margins, as the run does not follow the table's protocol "
+        f"(all 10 tasks, 50 trials each, episode k from init state k): {reason}."
+    ]
 
 
-def test_default_baselines_are_every_method_with_a_number_for_the_suite(run):
-    report = build_report([str(run)])
+def test_default_baselines_are_every_method_with_a_number_for_the_suite(complete_run):
+    report = build_report([str(complete_run)])
     table = {b.name: b.success_rate for b in libero_baselines()}
     for suite in ("libero_spatial", "libero_10"):
         compared = {m.baseline for m in report.margins if m.suite == suite}

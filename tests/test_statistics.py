@@ -48,7 +48,7 @@ def test_wilson_at_the_edges_stays_inside_the_unit_interval():
     assert wilson_interval(19, 20, confidence=0.99)[0] < wilson_interval(19, 20)[0]
 
 
-def test_difference_interval_reproduces_the_papers_margins():
+def test_difference_interval_agrees_with_the_papers_margins_at_its_counts():
     rows = PUBLISHED["libero_plus"]["margins"]["rows"]
     assert len(rows) == 4
     for row in rows:
@@ -56,17 +56,53 @@ def test_difference_interval_reproduces_the_papers_margins():
         assert ours["success_rate"] == row["success_rate"]
         assert LIBERO_PLUS[row["baseline"]]["suites"][row["suite"]]["success_rate"] == row["baseline_success_rate"]
         n = ours["episodes"]
-        # CoTinyVLA's own count against the baseline's printed percentage, as the paper computed them.
+        # CoTinyVLA's own count against the baseline's printed percentage, as the paper computed them. The paper's
+        # unpooled normal interval and the hybrid score one agree where the normal approximation holds: thousands
+        # of episodes at 70-91%.
         diff, low, high = difference_interval(ours["successes"], n, row["baseline_success_rate"] / 100 * n, n)
-        assert [percent(diff, 2), [percent(low, 2), percent(high, 2)]] == [row["margin"], row["interval_95"]], row
-    spatial = next(r for r in rows if r["suite"] == "libero_spatial")
-    assert (spatial["margin"], spatial["interval_95"]) == (4.70, [2.90, 6.50])
+        assert percent(diff, 2) == row["margin"], row
+        assert [percent(low, 2), percent(high, 2)] == pytest.approx(row["interval_95"], abs=0.011), row
 
 
-def test_difference_interval_weighs_each_rate_by_its_own_trials():
-    diff, low, high = difference_interval(45, 50, 30, 60)
-    half = 1.959963984540054 * math.sqrt(0.9 * 0.1 / 50 + 0.5 * 0.5 / 60)
-    assert (diff, low, high) == pytest.approx((0.4, 0.4 - half, 0.4 + half))
+@pytest.mark.parametrize(
+    ("counts", "interval"),
+    [  # Newcombe (1998), Statistics in Medicine 17:873-890, Table II, method 10, to the four decimals it prints
+        ((56, 70, 48, 80), (0.0524, 0.3339)),
+        ((9, 10, 3, 10), (0.1705, 0.8090)),
+        ((6, 7, 2, 7), (0.0582, 0.8062)),
+        ((5, 56, 0, 29), (-0.0381, 0.1926)),
+        ((0, 10, 0, 20), (-0.1611, 0.2775)),
+        ((10, 10, 0, 20), (0.6791, 1.0000)),
+        ((10, 10, 0, 10), (0.6075, 1.0000)),
+    ],
+)
+def test_difference_interval_is_newcombes_hybrid_score_interval(counts, interval):
+    s1, n1, s2, n2 = counts
+    diff, low, high = difference_interval(s1, n1, s2, n2)
+    assert diff == pytest.approx(s1 / n1 - s2 / n2)
+    assert (round(low, 4), round(high, 4)) == interval
+
+
+def score_bounds(successes: float, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson's bounds as the rates p where the score statistic |p_hat - p| / sqrt(p(1-p)/n) is z: the two roots of
+    (1 + z^2/n) p^2 - (2 p_hat + z^2/n) p + p_hat^2 = 0 (independent of wilson_interval's closed form)."""
+    p_hat, z2n = successes / trials, z * z / trials
+    a, b, c = 1 + z2n, -(2 * p_hat + z2n), p_hat * p_hat
+    root = math.sqrt(b * b - 4 * a * c)
+    return (-b - root) / (2 * a), (-b + root) / (2 * a)
+
+
+def test_difference_interval_at_four_of_four_against_97_percent_of_500_has_the_runs_width():
+    diff, low, high = difference_interval(4, 4, 0.97 * 500, 500)
+    run_low, _ = score_bounds(4, 4)  # the run's upper bound is 1: all four succeeded
+    base_low, base_high = score_bounds(485, 500)
+    assert run_low == pytest.approx(4 / (4 + 1.959963984540054**2))  # n / (n + z^2) at n of n, by hand
+    expected_low = 0.03 - math.sqrt((1 - run_low) ** 2 + (base_high - 0.97) ** 2)
+    expected_high = 0.03 + (0.97 - base_low)  # Newcombe's high bound: the run's rate has no room above 1
+    assert (diff, low, high) == pytest.approx((0.03, expected_low, expected_high), abs=1e-12)
+    # Four episodes cannot tell 100% from 97%, nor from a policy at 60-70%: the interval spans those differences,
+    # where the unpooled normal interval's 0.03 +/- 0.015 (the baseline's width alone) excludes every one of them.
+    assert low < -0.3 < 0 < high < 0.1
 
 
 @pytest.mark.parametrize(
@@ -144,6 +180,8 @@ def test_published_results_are_sourced_and_consistent():
             assert percent(r["successes"] / r["episodes"], 1) == r["success_rate"], (method["name"], suite)
     ours = next(m for m in PUBLISHED["libero"]["methods"] if m.get("ours"))
     rates = [ours["success_rate"][s] for s in PUBLISHED["suites"]]
+    standard = PUBLISHED["libero"]  # the protocol `cotinyvla report` holds a run to before it prints margins
+    assert (standard["tasks_per_suite"], standard["trials_per_task"]) == (10, 50)
     assert ours["episodes"] == dict.fromkeys(PUBLISHED["suites"], 500)
     assert round(sum(rates) / 4, 1) == ours["success_rate"]["average"] == 97.5
 

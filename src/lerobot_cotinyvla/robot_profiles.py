@@ -18,6 +18,23 @@ to fully open (range_max: 100), drive_mode 0. The follower limits the gripper to
 CLOSED is therefore 10 or less (jaws on each other or on a part thinner than a tenth of the travel)
 and OPEN 30 or more (a third of the travel clears the bricks and cubes an SO-101 picks); a grip
 between the two, such as one around a wide object, is PARTIALLY_CLOSED, as on the Panda.
+
+LeKiwi (`lerobot.robots.lekiwi`): its arm is the SO follower's, so its gripper reads and is thresholded
+as an SO-101's. In LeRobot 0.7.1 `LeKiwi.__init__` builds the same six STS3215 motors with ids 1-6, named
+with an `arm_` prefix, the gripper `RANGE_0_100` and the joints in degrees (`LeKiwiConfig.use_degrees`
+defaults to True, as `SOFollowerRobotConfig`'s); `LeKiwi.calibrate` records them as `SOFollower.calibrate`
+does (`record_calibration("position", full_turn_motors=[wrist_roll])`, no motor inverted). It does not
+cap the gripper's torque, which changes how hard the jaws squeeze, not where they stop on a part. The
+state and the action are the arm's six positions, then the base's velocities `x.vel`, `y.vel` (m/s)
+and `theta.vel` (deg/s) (`LeKiwi._state_ft`, the same in `LeKiwiClient._state_ft`). `lerobot-record`
+writes the robot's `robot_type` into the dataset: `lekiwi_client` for `LeKiwiClient`, the laptop side
+LeKiwi's docs record with (its `robot_type` is its config's type), `lekiwi` for the robot class itself.
+
+Koch (`koch_follower`) has no profile. LeRobot 0.7.1 gives its layout (the SO follower's motor names,
+the gripper last and `RANGE_0_100`, the joints `RANGE_M100_100` unless `use_degrees`) but not which end
+of the gripper's range is closed: `record_calibration` takes range_min as the lowest encoder position
+met while the user sweeps the joint, and on the Koch's Dynamixel gripper nothing in LeRobot says which
+way the jaws then point. A Koch dataset is annotated with the three `GRIPPER_FLAGS`.
 """
 
 from __future__ import annotations
@@ -36,6 +53,8 @@ SO_FOLLOWER_JOINTS = tuple(
     f"{motor}.pos" for motor in ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 )
 SO_GRIPPER_OPEN_AT, SO_GRIPPER_CLOSED_AT = 30.0, 10.0
+LEKIWI_ARM_JOINTS = tuple(f"arm_{joint}" for joint in SO_FOLLOWER_JOINTS)
+LEKIWI_BASE_VELOCITIES = ("x.vel", "y.vel", "theta.vel")
 GRIPPER_FLAGS = ("--gripper-index", "--gripper-open-at", "--gripper-closed-at")
 
 
@@ -136,20 +155,37 @@ FRANKA_KITCHEN = RobotProfile(
 )
 
 
-def _so_follower(robot_type: str, arm: str) -> RobotProfile:
+def _so_arm_state_names(joints: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(f"{name} ({'0 closed-100 open' if 'gripper' in name else 'degrees'})" for name in joints)
+
+
+def _so_arm(robot_type: str, description: str, state_names: tuple[str, ...], action_names: tuple[str, ...]):
+    """A robot whose gripper is the SO follower's: entry 5, percent of the calibrated range, SO thresholds."""
     return RobotProfile(
         robot_type=robot_type,
-        description=f"an {arm} arm (5 joints and a gripper) on a table, filmed from the front and from its wrist",
-        state_names=tuple(
-            f"{name} ({'0 closed-100 open' if 'gripper' in name else 'degrees'})" for name in SO_FOLLOWER_JOINTS
-        ),
+        description=description,
+        state_names=state_names,
         gripper_entries=(5,),
         gripper_signs=(1.0,),
         gripper_units="percent of the calibrated range",
         open_at=SO_GRIPPER_OPEN_AT,
         closed_at=SO_GRIPPER_CLOSED_AT,
-        action_names=SO_FOLLOWER_JOINTS,
+        action_names=action_names,
     )
+
+
+def _so_follower(robot_type: str, arm: str) -> RobotProfile:
+    description = f"an {arm} arm (5 joints and a gripper) on a table, filmed from the front and from its wrist"
+    return _so_arm(robot_type, description, _so_arm_state_names(SO_FOLLOWER_JOINTS), SO_FOLLOWER_JOINTS)
+
+
+LEKIWI = _so_arm(
+    "lekiwi_client",
+    "a LeKiwi: an SO-101 arm (5 joints and a gripper) on a three-omniwheel mobile base, filmed from the front "
+    "and from its wrist",
+    (*_so_arm_state_names(LEKIWI_ARM_JOINTS), "x.vel (m/s)", "y.vel (m/s)", "theta.vel (deg/s)"),
+    (*LEKIWI_ARM_JOINTS, *LEKIWI_BASE_VELOCITIES),
+)
 
 
 PROFILES: dict[str, RobotProfile] = {
@@ -159,10 +195,12 @@ PROFILES: dict[str, RobotProfile] = {
         FRANKA_KITCHEN,
         _so_follower("so100_follower", "SO-100"),
         _so_follower("so101_follower", "SO-101"),
+        LEKIWI,
     )
 }
-# Other names datasets of these robots carry: LIBERO's public LeRobot datasets ("panda", "libero").
-ALIASES = {"panda": "libero_panda", "libero": "libero_panda"}
+# Other names datasets of these robots carry: LIBERO's public LeRobot datasets ("panda", "libero"), a LeKiwi
+# recorded through its robot class rather than its client ("lekiwi").
+ALIASES = {"panda": "libero_panda", "libero": "libero_panda", "lekiwi": "lekiwi_client"}
 # `cotinyvla demos` wrote "franka_panda" for LIBERO and Franka Kitchen recordings alike (before the
 # profiles); their state sizes tell the two layouts apart.
 LEGACY_BY_STATE_SIZE = {"franka_panda": {8: "libero_panda", 9: "franka_kitchen"}}

@@ -4,10 +4,10 @@ LIBERO-Plus tables.
 A run carries axes when its `eval_info.json` was merged from LIBERO-Plus shards (`envs/libero_plus.py` tags every
 task with its axis and level), or when it ran the offline robustness suite (`envs/robustness_suite.py`: one task
 group per axis and level, and the stock task as level 0). A LIBERO-Plus run's suite totals are compared with the
-published LIBERO-Plus methods, whose success counts the paper reconstructs (Table ``tab:wilson``), so each margin
-has the same unpooled interval as the paper's ``tab:margins``; per-axis rates are printed beside the baselines'
-without an interval, as the baselines publish percentages only. The offline suite's rows have no baselines: its
-numbers are not LIBERO-Plus numbers.
+published LIBERO-Plus methods, whose success counts the paper reconstructs (Table ``tab:wilson``), each margin
+with Newcombe's hybrid score interval (``difference_interval``, within 0.01 points of the paper's ``tab:margins``
+at these counts); per-axis rates are printed beside the baselines' without an interval, as the baselines publish
+percentages only. The offline suite's rows have no baselines: its numbers are not LIBERO-Plus numbers.
 """
 
 from __future__ import annotations
@@ -100,8 +100,8 @@ def _row(benchmark: str, run: str, suite: str, axis: str, level: int | None, epi
 
 
 def plus_margins(rows: list[AxisRow], baselines: list[PlusBaseline]) -> list[PlusMargin]:
-    """Each LIBERO-Plus run's suite total minus each baseline's, with the unpooled normal 95% interval on the counts
-    (the offline suite's totals are not LIBERO-Plus numbers and get no margin)."""
+    """Each LIBERO-Plus run's suite total minus each baseline's, with Newcombe's hybrid score 95% interval on the
+    counts (the offline suite's totals are not LIBERO-Plus numbers and get no margin)."""
     margins = []
     for row in (r for r in rows if r.axis == TOTAL and r.benchmark == LIBERO_PLUS):
         for baseline in baselines:

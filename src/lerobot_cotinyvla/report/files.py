@@ -14,14 +14,7 @@ from lerobot_cotinyvla.envs.perturbations import STOCK
 from lerobot_cotinyvla.report.axes import TOTAL, AxisRow, PlusMargin, plus_baselines
 from lerobot_cotinyvla.report.plots import axis_radar, level_chart, speed_chart, success_chart
 from lerobot_cotinyvla.report.reasoning_consistency import ReasoningConsistency
-from lerobot_cotinyvla.report.report import (
-    ALL,
-    BASELINE_EPISODES_PER_SUITE,
-    STANDARD_TASKS_PER_SUITE,
-    STANDARD_TRIALS_PER_TASK,
-    Report,
-    SuccessRow,
-)
+from lerobot_cotinyvla.report.report import ALL, Report, SuccessRow
 from lerobot_cotinyvla.report.runs import LIBERO_PLUS, OFFLINE_SUITE
 
 REPORT_FILES = ("report.md", "report.csv", "report.json", "success_vs_baselines.png")
@@ -67,11 +60,12 @@ def report_csv(report: Report) -> str:
 def report_json(report: Report) -> dict:
     return {
         "confidence": 0.95,
-        "baseline_episodes_per_suite": BASELINE_EPISODES_PER_SUITE,
+        "baseline_episodes_per_suite": report.protocol.episodes_per_suite,
         "runs": [{"name": r.name, "eval_info": str(r.path), "episodes": len(r.episodes)} for r in report.runs],
         "success": [asdict(row) for row in report.rows],
         "baselines": [asdict(b) for b in report.baselines],
         "margins": [asdict(m) for m in report.margins],
+        "no_margins": [asdict(m) for m in report.no_margins],
         "paired": asdict(report.paired) if report.paired else None,
         "axes": [asdict(row) for row in report.axes],
         "libero_plus_margins": [asdict(m) for m in report.plus_margins],
@@ -99,37 +93,8 @@ def report_markdown(report: Report) -> str:
             if r.task_id != ALL
         ],
     )
-    if report.margins:
-        lines += [
-            "",
-            "## Margins over the paper's standard LIBERO table",
-            "",
-            "Run minus the printed rate, in percentage points, with the unpooled normal 95% interval. The baselines "
-            f"publish percentages only: each is taken as that rate of {BASELINE_EPISODES_PER_SUITE} episodes, the "
-            f"standard protocol ({STANDARD_TRIALS_PER_TASK} trials x {STANDARD_TASKS_PER_SUITE} tasks per suite).",
-        ]
-        partial = sorted({(m.run, m.suite, m.tasks) for m in report.margins if m.tasks < STANDARD_TASKS_PER_SUITE})
-        if partial:
-            lines.append("")
-        for run, suite, tasks in partial:
-            lines.append(f"- {run} covers {tasks} of the {STANDARD_TASKS_PER_SUITE} tasks of {suite}.")
-        for run in report.runs:
-            mine = [m for m in report.margins if m.run == run.name]
-            if not mine:  # no LIBERO suite in this run
-                continue
-            suites = list(dict.fromkeys(m.suite for m in mine))
-            cells = {
-                (m.baseline, m.suite): f"{m.baseline_rate:.1f}: {m.margin:+.2f} [{m.low:+.2f}, {m.high:+.2f}]"
-                for m in mine
-            }
-            lines += ["", f"### {run.name}", ""] + _table(
-                ["baseline", *(f"{s} (baseline %: margin [95%])" for s in suites)],
-                [
-                    [b.name, *(cells.get((b.name, s), "n/a") for s in suites)]
-                    for b in report.baselines
-                    if any((b.name, s) in cells for s in suites)
-                ],
-            )
+    if report.margins or report.no_margins:
+        lines += _margins_markdown(report)
     if report.paired:
         p = report.paired
         lines += ["", "## Paired comparison (exact McNemar)", ""] + _table(
@@ -165,6 +130,46 @@ def report_markdown(report: Report) -> str:
     if report.consistency:
         lines += _consistency_markdown(report.consistency)
     return "\n".join(lines) + "\n"
+
+
+def _margins_markdown(report: Report) -> list[str]:
+    """Per run, its margins over the baselines; a suite run by another protocol gets one line saying why it has none."""
+    protocol = report.protocol
+    lines = ["", "## Margins over the paper's standard LIBERO table", ""]
+    for refused in report.no_margins:
+        lines.append(
+            f"- {refused.run}, {refused.suite}: no margins, as the run does not follow the table's protocol (all "
+            f"{protocol.tasks_per_suite} tasks, {protocol.trials_per_task} trials each, episode k from init state k): "
+            f"{refused.reason}."
+        )
+    if report.margins:
+        lines += [
+            *([""] if report.no_margins else []),
+            "Run minus the printed rate, in percentage points, with Newcombe's hybrid score 95% interval. The "
+            f"baselines publish percentages only: each is taken as that rate of {protocol.episodes_per_suite} "
+            f"episodes, the table's protocol ({protocol.trials_per_task} trials x {protocol.tasks_per_suite} tasks "
+            "per suite, episode k from init state k).",
+        ]
+    for run in report.runs:
+        mine = [m for m in report.margins if m.run == run.name]
+        if not mine:
+            continue
+        suites = list(dict.fromkeys(m.suite for m in mine))
+        cells = {
+            (m.baseline, m.suite): f"{m.baseline_rate:.1f}: {m.margin:+.2f} [{m.low:+.2f}, {m.high:+.2f}]" for m in mine
+        }
+        lines += ["", f"### {run.name}", ""]
+        if not run.records:
+            lines += ["No episode records: episode k is taken to start from init state k, lerobot-eval's default.", ""]
+        lines += _table(
+            ["baseline", *(f"{s} (baseline %: margin [95%])" for s in suites)],
+            [
+                [b.name, *(cells.get((b.name, s), "n/a") for s in suites)]
+                for b in report.baselines
+                if any((b.name, s) in cells for s in suites)
+            ],
+        )
+    return lines
 
 
 def _consistency_markdown(rows: list[ReasoningConsistency]) -> list[str]:
@@ -267,7 +272,10 @@ def _libero_plus_markdown(rows: list[AxisRow], margins: list[PlusMargin]) -> lis
             ],
         )
         lines.append("")
-    lines += ["Margins of the totals (percentage points, unpooled normal 95% interval on the published counts):", ""]
+    lines += [
+        "Margins of the totals (percentage points, Newcombe's hybrid score 95% interval on the published counts):",
+        "",
+    ]
     lines += _table(
         ["run", "suite", "baseline", "baseline %", "margin [95%]"],
         [

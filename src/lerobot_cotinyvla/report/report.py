@@ -4,9 +4,11 @@ Three views of a run's episodes (`runs.py` reads them from `lerobot-eval`'s outp
 
 - success per task, per suite and over all suites, each with its Wilson 95% interval (``wilson_interval``);
 - margins over the methods of the paper's standard LIBERO table (``tab:standard``): the run's rate minus the
-  printed rate, with the unpooled independent-normal interval (``difference_interval``). The baselines publish
-  percentages only, so their count is the printed rate times 500 episodes, the standard protocol of 50 trials on
-  each of a suite's 10 tasks; a run that covers fewer tasks is compared on those tasks alone;
+  printed rate, with Newcombe's hybrid score interval (``difference_interval``). The baselines publish
+  percentages only, so their count is the printed rate times the table protocol's episodes per suite
+  (``StandardProtocol``). A suite the run did not evaluate by that protocol gets no margins, only the reason: a
+  rate over other tasks, fewer trials or other init states is not the quantity the table prints, and an interval
+  would dress the difference up as a comparison;
 - the exact McNemar test of two runs on the same episodes (``mcnemar_exact``), e.g. a test-time intervention
   against its reference.
 
@@ -19,6 +21,7 @@ Rates and bounds are percent to one decimal, margins percentage points to two, a
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -36,9 +39,6 @@ from lerobot_cotinyvla.report.statistics import (
     wilson_interval,
 )
 
-STANDARD_TRIALS_PER_TASK = 50
-STANDARD_TASKS_PER_SUITE = 10
-BASELINE_EPISODES_PER_SUITE = STANDARD_TRIALS_PER_TASK * STANDARD_TASKS_PER_SUITE
 ALL = "all"  # the suite or task_id of a row that pools a suite's tasks, or a run's suites
 
 
@@ -106,10 +106,62 @@ def libero_baselines(names: list[str] | None = None) -> list[Baseline]:
 
 
 @dataclass(frozen=True)
+class StandardProtocol:
+    """How the paper's standard LIBERO table was run (``published_results.json``'s ``libero``): every task of a
+    suite, ``trials_per_task`` episodes each, episode k of a task from the task's init state k."""
+
+    tasks_per_suite: int
+    trials_per_task: int
+
+    @property
+    def episodes_per_suite(self) -> int:
+        return self.tasks_per_suite * self.trials_per_task
+
+    def deviation(self, run: EvalRun, suite: str) -> str | None:
+        """Each condition the run's episodes of ``suite`` fail, with its numbers; None when they follow the protocol.
+
+        The init states are checked against the run's episode records. Without records, episode k (the k-th entry
+        of a task's successes) is taken to start from init state k: lerobot-eval's LIBERO envs start it so unless
+        run with ``--env.init_states=false``, which its eval_info.json does not record.
+        """
+        episodes = [e for e in run.episodes if e.suite == suite]
+        trials = Counter(e.task_id for e in episodes)
+        reasons = []
+        if set(trials) != set(range(self.tasks_per_suite)):
+            covered = len(set(trials) & set(range(self.tasks_per_suite)))
+            reasons.append(f"{covered} of its {self.tasks_per_suite} tasks")
+        fewest, most = min(trials.values()), max(trials.values())
+        if not fewest == most == self.trials_per_task:
+            spread = str(fewest) if fewest == most else f"{fewest} to {most}"
+            reasons.append(f"{spread} trials per task, not {self.trials_per_task}")
+        records = [r for r in run.records if r["suite"] == suite]
+        elsewhere = [r for r in records if _start(r) != (r["task_id"], r["episode"])]
+        if elsewhere:
+            first = elsewhere[0]
+            task, state = _start(first)
+            reasons.append(
+                f"{len(elsewhere)} of {len(records)} episodes not from their task's init state k (first: task "
+                f"{first['task_id']} episode {first['episode']} from task {task}'s init state {state})"
+            )
+        return "; ".join(reasons) or None
+
+
+def _start(record: dict) -> tuple[int, int]:
+    """(task, init state) an episode started from: a record without ``init_state_task_id`` started from its own
+    task's, as do stock LIBERO's; ``init_state`` is -1 where the env ran without init states."""
+    task = record.get("init_state_task_id")
+    return (record["task_id"] if task is None else task), record["init_state"]
+
+
+def standard_protocol() -> StandardProtocol:
+    table = load_published_results()["libero"]
+    return StandardProtocol(table["tasks_per_suite"], table["trials_per_task"])
+
+
+@dataclass(frozen=True)
 class Margin:
     run: str
     suite: str
-    tasks: int  # tasks of the suite the run covers; the baseline's rate is over all STANDARD_TASKS_PER_SUITE
     baseline: str
     baseline_rate: float  # printed percent
     margin: float  # run minus baseline, percentage points
@@ -117,20 +169,37 @@ class Margin:
     high: float
 
 
-def margins(rows: list[SuccessRow], baselines: list[Baseline]) -> list[Margin]:
-    """Run minus baseline for every suite row that a baseline has a number for; the run's count against
-    BASELINE_EPISODES_PER_SUITE x the printed rate, as the paper's margins take the baselines' percentages."""
-    result = []
-    for row in (r for r in rows if r.suite != ALL and r.task_id == ALL):
-        tasks = sum(r.run == row.run and r.suite == row.suite and r.task_id != ALL for r in rows)
-        for baseline in baselines:
-            rate = baseline.success_rate.get(row.suite)
-            if rate is None:
+@dataclass(frozen=True)
+class NoMargins:
+    """A suite of a run that the table has numbers for but that does not follow its protocol."""
+
+    run: str
+    suite: str
+    reason: str  # StandardProtocol.deviation
+
+
+def margins(
+    runs: list[EvalRun], rows: list[SuccessRow], baselines: list[Baseline], protocol: StandardProtocol
+) -> tuple[list[Margin], list[NoMargins]]:
+    """Run minus baseline for every suite of a run that a baseline has a number for and that follows the protocol;
+    the run's count against the protocol's episodes per suite x the printed rate, as the paper's margins take the
+    baselines' percentages. Every other such suite gets its reason instead."""
+    result, refused = [], []
+    n = protocol.episodes_per_suite
+    for run in runs:
+        for row in (r for r in rows if r.run == run.name and r.suite != ALL and r.task_id == ALL):
+            rates = [(b, b.success_rate.get(row.suite)) for b in baselines]
+            rates = [(b, rate) for b, rate in rates if rate is not None]
+            if not rates:
                 continue
-            n = BASELINE_EPISODES_PER_SUITE
-            diff, low, high = difference_interval(row.successes, row.episodes, rate / 100 * n, n)
-            result.append(Margin(row.run, row.suite, tasks, baseline.name, rate, *_percents(diff, low, high, places=2)))
-    return result
+            reason = protocol.deviation(run, row.suite)
+            if reason:
+                refused.append(NoMargins(run.name, row.suite, reason))
+                continue
+            for baseline, rate in rates:
+                diff, low, high = difference_interval(row.successes, row.episodes, rate / 100 * n, n)
+                result.append(Margin(run.name, row.suite, baseline.name, rate, *_percents(diff, low, high, places=2)))
+    return result, refused
 
 
 @dataclass(frozen=True)
@@ -183,7 +252,9 @@ class Report:
     runs: list[EvalRun]
     rows: list[SuccessRow]
     baselines: list[Baseline]
+    protocol: StandardProtocol
     margins: list[Margin]
+    no_margins: list[NoMargins]  # suites a baseline has a number for, run by another protocol
     paired: PairedComparison | None
     consistency: list[ReasoningConsistency]
     axes: list[AxisRow]  # LIBERO-Plus and offline-suite runs only
@@ -216,7 +287,8 @@ def build_report(
     axes = [row for run in runs for row in axis_rows(run)]
     # A perturbed run is compared with the LIBERO-Plus tables (LIBERO-Plus runs only), not with standard LIBERO's.
     plus_runs = {row.run for row in axes}
-    standard = margins([r for r in rows if r.run not in plus_runs], chosen)
+    protocol = standard_protocol()
+    standard, refused = margins([run for run in runs if run.name not in plus_runs], rows, chosen, protocol)
     speed = []
     if forward_profile or input_configs:
         if not (forward_profile and input_configs):
@@ -227,7 +299,9 @@ def build_report(
         runs,
         rows,
         chosen,
+        protocol,
         standard,
+        refused,
         comparison,
         consistency_rows(runs),
         axes,

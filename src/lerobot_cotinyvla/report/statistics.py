@@ -1,12 +1,12 @@
 """Confidence intervals and exact tests for success rates, and the paper's published results to compare with.
 
-The formulas are the ones that reproduce the paper's own numbers to the printed decimal (appendix "Confidence
-Intervals for the Reported Success Rates" and the test-time interventions):
-
-- ``wilson_interval``: the Wilson score interval of every LIBERO-Plus suite total (Table ``tab:wilson``, all 48
-  entries) and of the 79/80 closed-loop episodes;
-- ``difference_interval``: the unpooled independent-normal interval of the margins table (``tab:margins``);
-- ``mcnemar_exact``: the exact McNemar test of the paired interventions (``tab:interventions``).
+- ``wilson_interval``: the Wilson score interval, which reproduces every LIBERO-Plus suite total the paper prints
+  (Table ``tab:wilson``, all 48 entries) and the 79/80 closed-loop episodes to the printed decimal;
+- ``difference_interval``: Newcombe's hybrid score interval for a margin, two rates' Wilson intervals combined;
+  at the paper's counts it agrees with the unpooled normal intervals of ``tab:margins`` to 0.01 points and,
+  unlike them, stays valid at 0% and 100%;
+- ``mcnemar_exact``: the exact McNemar test, which reproduces the paper's paired interventions
+  (``tab:interventions``).
 
 ``load_published_results`` returns the paper's tables as shipped in ``published_results.json``.
 """
@@ -63,20 +63,29 @@ def wilson_interval(successes: float, trials: int, confidence: float = 0.95) -> 
 def difference_interval(s1: float, n1: int, s2: float, n2: int, confidence: float = 0.95) -> tuple[float, float, float]:
     """Difference of two independent success rates, p1 - p2, with its interval: ``(diff, low, high)`` as fractions.
 
-    The interval is diff +/- z*sqrt(p1(1-p1)/n1 + p2(1-p2)/n2), the unpooled normal approximation the paper uses
-    for its margins. It treats the two rates as independent samples: two policies run on the same episodes are
-    paired, and ``mcnemar_exact`` on their per-episode outcomes is then the sharper test, but the paper has only
-    the baselines' published percentages.
+    The interval is Newcombe's hybrid score interval (Newcombe 1998, "Interval estimation for the difference
+    between independent proportions", Statistics in Medicine 17:873-890, method 10), built from the Wilson interval
+    (l, u) of each rate:
 
-    Successes may be fractional, a published rate times its trials. The paper's margins take CoTinyVLA's own
-    count and the baseline's printed percentage: 2181/2402 against 0.861 * 2402 gives +4.70 [+2.90, +6.50] as
-    printed, whereas the rounded baseline count of ``tab:wilson`` (2068) gives +4.70 [+2.90, +6.51].
+        low = diff - sqrt((p1 - l1)^2 + (u2 - p2)^2),  high = diff + sqrt((u1 - p1)^2 + (p2 - l2)^2).
+
+    Chosen over the unpooled normal interval diff +/- z*sqrt(p1(1-p1)/n1 + p2(1-p2)/n2), the one the paper's margins
+    print, because that one gives a rate of 0 or 1 no width of its own: 4/4 against 97% of 500 would be
+    +3.00 [+1.50, +4.50], the baseline's uncertainty alone. Each Wilson bound keeps its width at 0 and n successes,
+    so this interval does too, and it stays inside [-1, 1] (low >= l1 - u2). Where the normal approximation holds,
+    as at the paper's LIBERO-Plus counts (thousands of episodes at 70-91%), the two agree to 0.01 points.
+
+    It treats the two rates as independent samples: two policies run on the same episodes are paired, and
+    ``mcnemar_exact`` on their per-episode outcomes is then the sharper test, but the baselines publish percentages
+    only. Successes may be fractional, a published rate times its trials: the paper's margins take CoTinyVLA's
+    own count against the baseline's printed percentage (2181/2402 against 0.861 * 2402: +4.70).
     """
     p1 = _proportion(s1, n1, "s1", "n1")
     p2 = _proportion(s2, n2, "s2", "n2")
+    low1, high1 = wilson_interval(s1, n1, confidence)
+    low2, high2 = wilson_interval(s2, n2, confidence)
     diff = p1 - p2
-    half = _z(confidence) * math.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
-    return diff, diff - half, diff + half
+    return diff, diff - math.hypot(p1 - low1, high2 - p2), diff + math.hypot(high1 - p1, p2 - low2)
 
 
 def mcnemar_exact(b: int, c: int) -> float:
