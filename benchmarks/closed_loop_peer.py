@@ -4,7 +4,7 @@ Both policies train with `lerobot-train` on the quickstart's recording (libero_s
 states 0 and 1, two DART repeats each, 64x64 cameras) and every saved checkpoint runs LeRobot's
 `eval_policy_all` on `--env.type=cotinyvla_libero` (`closed_loop_evaluation.evaluate_checkpoint`, what
 `lerobot-eval` runs) from init states 0-1 (trained on) and 2-3 (never recorded), with the quickstart's
-280-step cap and fast renderer. CoTinyVLA trains as the quickstart does (`quickstart.train_command`); ACT
+step cap (LeRobot's) and fast renderer. CoTinyVLA trains as the quickstart does (`quickstart.train_command`); ACT
 with LeRobot's defaults but from scratch (no ImageNet ResNet18, which cannot be downloaded here), chunk 50,
 learning rate 1e-4 for the transformer and the backbone, one compute thread like the quickstart. Wall
 time is that of the training process until the checkpoint folder was written, start-up included.
@@ -67,7 +67,7 @@ def act_command(dataset: Path, output: Path, steps: list[int]) -> list[str]:
     ]
 
 
-def evaluate_run(name: str, output: Path, started: float, steps: list[int], out: Path, cap: int) -> list[dict]:
+def evaluate_run(name: str, output: Path, started: float, steps: list[int], out: Path, cap: int | None) -> list[dict]:
     rows = []
     for step in steps:
         checkpoint = output / "checkpoints" / f"{step:06d}" / "pretrained_model"
@@ -104,7 +104,9 @@ def main() -> None:
     parser.add_argument("--quickstart", type=Path, help="a default `cotinyvla quickstart` output folder to reuse")
     parser.add_argument("--cotinyvla-steps", type=int, nargs="+", default=[1800, 3600])
     parser.add_argument("--act-steps", type=int, nargs="+", default=[750, 1500])
-    parser.add_argument("--eval-max-steps", type=int, default=280, help="LeRobot's cap for libero_spatial")
+    parser.add_argument(
+        "--eval-max-steps", type=int, help="step cap (default: LeRobot's for libero_spatial, its TASK_SUITE_MAX_STEPS)"
+    )
     args = parser.parse_args()
     if args.out.exists():
         parser.error(f"{args.out} exists; choose a new folder")

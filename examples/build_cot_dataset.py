@@ -18,9 +18,10 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_cotinyvla.data.cot_columns import episode_rows, write_cot_columns
 from lerobot_cotinyvla.data.paraphrase import paraphrases_for
+from lerobot_cotinyvla.envs.libero import LIBERO_FPS
 from lerobot_cotinyvla.reasoning import GripperState, Think
 
-FPS = 20  # one row per control step of LIBERO's 20 Hz env
+FPS = LIBERO_FPS  # your robot's control rate: one row per control step (here LIBERO's)
 IMAGE_SIZE = 64
 CAMERAS = ("observation.images.image", "observation.images.image2")  # third person, wrist
 

@@ -5,11 +5,14 @@ from pathlib import Path
 import pytest
 import yaml
 
+from lerobot_cotinyvla.envs.kitchen import KITCHEN_EPISODE_LENGTH
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, PROTOCOL_EPISODE_LENGTHS, PROTOCOL_SEED
 from lerobot_cotinyvla.envs.libero_protocol import ENV_TYPE, CoTinyVLALiberoEnv
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 MAIN = yaml.safe_load((CONFIGS / "policy" / "cotinyvla.yaml").read_text())["policy"]
+ENV_CONFIGS = sorted(p.name for p in (CONFIGS / "env").glob("*.yaml"))
 
 ABLATION_ROWS = {
     "ablation_no_cot_distillation.yaml": {"use_plan": False, "use_think": False},
@@ -43,47 +46,71 @@ def test_every_policy_config_is_listed():
         policy_config(name)
 
 
-@pytest.mark.parametrize(("suite", "budget"), [("spatial", 220), ("object", 280), ("goal", 300), ("10", 520)])
-def test_env_configs_use_the_papers_step_budgets(suite, budget):
-    config = yaml.safe_load((CONFIGS / "env" / f"libero_{suite}.yaml").read_text())
+def env_config(family: str, suite: str) -> dict:
+    """``configs/env/{family}_{spatial,object,goal,10}.yaml`` of a LIBERO suite, as YAML reads it."""
+    return yaml.safe_load((CONFIGS / "env" / f"{family}_{suite.removeprefix('libero_')}.yaml").read_text())
+
+
+@pytest.mark.parametrize("suite", LIBERO_SUITES)
+def test_env_configs_use_the_papers_step_budgets(suite):
+    config = env_config("libero", suite)
     env = config["env"]
     assert env.pop("type") == ENV_TYPE  # episode k on init state k at any batch size
     libero = CoTinyVLALiberoEnv(**env)
-    assert (libero.task, libero.episode_length) == (f"libero_{suite}", budget)
+    assert (libero.task, libero.episode_length) == (suite, PROTOCOL_EPISODE_LENGTHS[suite])
     # rendered at the public LIBERO datasets' (and our demos') resolution, not LeRobot's 360x360
     assert (libero.observation_height, libero.observation_width) == (256, 256)
     assert config["eval"]["n_episodes"] == 50
 
 
-@pytest.mark.parametrize(("suite", "budget"), [("spatial", 220), ("object", 280), ("goal", 300), ("10", 520)])
-def test_libero_plus_configs_run_every_perturbed_task_once_on_the_papers_budget(suite, budget):
+@pytest.mark.parametrize("suite", LIBERO_SUITES)
+def test_libero_plus_configs_run_every_perturbed_task_once_on_the_papers_budget(suite):
     from lerobot.envs.configs import LiberoPlusEnvConfig
 
-    config = yaml.safe_load((CONFIGS / "env" / f"libero_plus_{suite}.yaml").read_text())
+    config = env_config("libero_plus", suite)
     env = config["env"]
     assert env.pop("type") == "libero_plus"
     libero_plus = LiberoPlusEnvConfig(**env)
-    assert (libero_plus.task, libero_plus.episode_length, libero_plus.task_ids) == (f"libero_{suite}", budget, None)
-    assert config["eval"]["n_episodes"] == 1 and config["seed"] == 7
+    budget = PROTOCOL_EPISODE_LENGTHS[suite]
+    assert (libero_plus.task, libero_plus.episode_length, libero_plus.task_ids) == (suite, budget, None)
+    assert config["eval"]["n_episodes"] == 1
 
 
-@pytest.mark.parametrize(("suite", "budget"), [("spatial", 220), ("object", 280), ("goal", 300), ("10", 520)])
-def test_robustness_configs_run_every_cell_of_the_offline_suite_on_the_papers_budget(suite, budget):
+@pytest.mark.parametrize("suite", LIBERO_SUITES)
+def test_robustness_configs_run_every_cell_of_the_offline_suite_on_the_papers_budget(suite):
     from lerobot_cotinyvla.envs.robustness_suite import ENV_TYPE as ROBUST_ENV_TYPE
     from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv
 
-    config = yaml.safe_load((CONFIGS / "env" / f"robustness_{suite}.yaml").read_text())
+    config = env_config("robustness", suite)
     env = config["env"]
     assert env.pop("type") == ROBUST_ENV_TYPE
     robust = CoTinyVLARobustLiberoEnv(**env)
     groups = [group for group, *_ in robust.task_groups()]
-    assert len(groups) == 1 + 7 * 5 and groups[0] == f"libero_{suite}@stock-0"
+    assert len(groups) == 1 + 7 * 5 and groups[0] == f"{suite}@stock-0"
     assert robust.task == ",".join(groups)  # the task groups LeRobot's make_env runs
-    assert robust.episode_length == budget and (robust.observation_height, robust.observation_width) == (256, 256)
-    assert config["eval"]["n_episodes"] == 10 and config["seed"] == 7
+    assert robust.episode_length == PROTOCOL_EPISODE_LENGTHS[suite]
+    assert (robust.observation_height, robust.observation_width) == (256, 256)
+    assert config["eval"]["n_episodes"] == 10
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in (CONFIGS / "env").glob("*.yaml") if p.name != "kitchen.yaml"))
+@pytest.mark.parametrize("name", ENV_CONFIGS)
+def test_every_env_config_evaluates_with_the_protocol_seed(name):
+    """The seed the docs promise and `cotinyvla demos` records with: a checkpoint evaluated on the init states
+    it was trained on then sees the scenes it was trained on (`envs.libero.episode_seed`)."""
+    assert yaml.safe_load((CONFIGS / "env" / name).read_text())["seed"] == PROTOCOL_SEED
+
+
+def test_the_kitchen_config_runs_the_envs_own_budget():
+    """`envs.kitchen`'s budget, the config's and the one FrankaKitchen-v1 is registered with agree."""
+    import gymnasium
+    import gymnasium_robotics  # noqa: F401  (registers FrankaKitchen-v1)
+
+    config = yaml.safe_load((CONFIGS / "env" / "kitchen.yaml").read_text())
+    registered = gymnasium.spec("FrankaKitchen-v1").max_episode_steps
+    assert config["env"]["episode_length"] == KITCHEN_EPISODE_LENGTH == registered
+
+
+@pytest.mark.parametrize("name", [name for name in ENV_CONFIGS if name != "kitchen.yaml"])
 def test_lerobot_evals_parser_reads_each_libero_env_config_into_an_env_lerobot_0_7_builds(name):
     """What `lerobot-eval --config_path=configs/env/NAME` parses (LeRobot's `EvalPipelineConfig`), with the
     simulator its `make_env` builds from `sim_settings()`: this package's folder through `envhub`, or LeRobot's
@@ -95,7 +122,7 @@ def test_lerobot_evals_parser_reads_each_libero_env_config_into_an_env_lerobot_0
 
     raw = yaml.safe_load((CONFIGS / "env" / name).read_text())
     config = draccus.parse(config_class=EvalPipelineConfig, config_path=CONFIGS / "env" / name, args=[])
-    assert config.env.type == raw["env"]["type"] and config.seed == 7
+    assert config.env.type == raw["env"]["type"] and config.seed == raw["seed"]
     assert config.eval.n_episodes == raw["eval"]["n_episodes"] and config.eval.batch_size == 1
     settings = config.env.sim_settings()
     if raw["env"]["type"] == "libero_plus":

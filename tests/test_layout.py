@@ -1,13 +1,16 @@
 """The package reads by concern: every env type lives in `envs/`, no module imports itself back through
-others, and sibling subpackages never import each other both ways."""
+others, sibling subpackages never import each other both ways, and each fact is written in one place."""
 
 import ast
 import itertools
+import re
 from pathlib import Path
 
 from lerobot.envs.configs import EnvConfig
 
 import lerobot_cotinyvla
+from lerobot_cotinyvla.data.paraphrase import PARAPHRASES_PER_INSTRUCTION
+from lerobot_cotinyvla.envs.libero import LIBERO_FPS, PROTOCOL_EPISODE_LENGTHS, PROTOCOL_SEED
 
 PACKAGE_ROOT = Path(lerobot_cotinyvla.__file__).parent
 GYM_REGISTER = {
@@ -143,6 +146,112 @@ def test_each_fact_of_the_libero_layout_is_written_in_one_place():
     modules = {str(p.relative_to(PACKAGE_ROOT)): p for p in PACKAGE_ROOT.rglob("*.py")}
     assert not [name for name, path in modules.items() if string_constants(path) & camera_keys]
     assert {name: n for name, path in modules.items() if (n := suite_lists(path))} == {"envs/libero.py": 1}
+
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def python_files(*folders: str) -> dict[str, Path]:
+    """The Python files under ``folders`` of the repository, by their path in it."""
+    return {
+        str(path.relative_to(REPOSITORY)): path
+        for folder in folders
+        for path in sorted((REPOSITORY / folder).rglob("*.py"))
+    }
+
+
+# The code a user runs: the package, the benchmarks and the examples.
+CODE = python_files("src", "benchmarks", "examples")
+LIBERO_MODULE = "src/lerobot_cotinyvla/envs/libero.py"
+
+
+def literals_holding(path: Path, values: set[int]) -> int:
+    """How many list, tuple, set or dict literals of a file hold every one of ``values`` (nested ones too)."""
+    collections = (ast.List, ast.Tuple, ast.Set, ast.Dict)
+    literals = [n for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, collections)]
+    held = [{c.value for c in ast.walk(n) if isinstance(c, ast.Constant) and type(c.value) is int} for n in literals]
+    return sum(constants >= values for constants in held)
+
+
+def literal_bindings(path: Path) -> list[tuple[str, object, int]]:
+    """(name, value, line) of each literal a file binds to a name: an assignment, a keyword argument, a
+    parameter's default, a dict entry under a string key."""
+    pairs = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Assign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            pairs += [(ast.unparse(target), node.value) for target in targets]
+        elif isinstance(node, ast.keyword) and node.arg:
+            pairs.append((node.arg, node.value))
+        elif isinstance(node, ast.arguments):
+            positional = node.posonlyargs + node.args
+            pairs += [
+                (a.arg, d)
+                for a, d in zip(positional[len(positional) - len(node.defaults) :], node.defaults, strict=True)
+            ]
+            pairs += [(a.arg, d) for a, d in zip(node.kwonlyargs, node.kw_defaults, strict=True) if d is not None]
+        elif isinstance(node, ast.Dict):
+            pairs += [(k.value, v) for k, v in zip(node.keys, node.values, strict=True) if isinstance(k, ast.Constant)]
+    return [(str(name), v.value, v.lineno) for name, v in pairs if isinstance(v, ast.Constant)]
+
+
+def bound_copies(files: dict[str, Path], word: str, value: int) -> list[str]:
+    """``file:line`` of each int literal ``value`` bound to a name containing ``word`` (any case)."""
+    return [
+        f"{name}:{line}"
+        for name, path in files.items()
+        for bound, literal, line in literal_bindings(path)
+        if word in bound.lower() and type(literal) is int and literal == value
+    ]
+
+
+def mentions(files: dict[str, Path], pattern: str) -> list[str]:
+    """``file:line`` of each line of text (code, comment or docstring) that matches ``pattern``."""
+    return [
+        f"{name}:{number}"
+        for name, path in files.items()
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if re.search(pattern, line)
+    ]
+
+
+def test_the_protocols_step_budgets_are_written_in_one_place():
+    """`PROTOCOL_EPISODE_LENGTHS`; the configs' copies are checked against it in test_configs.py. The quickstart
+    and the closed-loop benchmark leave their cap to LeRobot's own `TASK_SUITE_MAX_STEPS`."""
+    budgets = set(PROTOCOL_EPISODE_LENGTHS.values())
+    files = CODE | python_files("tests")
+    assert {name: n for name, path in files.items() if (n := literals_holding(path, budgets))} == {LIBERO_MODULE: 1}
+    written = "|".join(str(budget) for budget in sorted(budgets))
+    assert mentions(CODE, rf"\b({written})[- ]steps?\b") == []
+
+
+def definition(file: str, name: str) -> str:
+    """``file:line`` where ``file`` binds ``name`` to a literal."""
+    return next(f"{file}:{line}" for bound, _, line in literal_bindings(REPOSITORY / file) if bound == name)
+
+
+def test_the_protocol_seed_is_written_in_one_place():
+    """`PROTOCOL_SEED`; the configs' copies are checked against it in test_configs.py."""
+    assert bound_copies(CODE, "seed", PROTOCOL_SEED) == [definition(LIBERO_MODULE, "PROTOCOL_SEED")]
+    assert mentions(CODE, rf"\bseed:? {PROTOCOL_SEED}\b|\bprotocol's {PROTOCOL_SEED}\b") == []
+
+
+def test_libero_control_rate_is_read_from_lerobot_and_written_nowhere():
+    """`LIBERO_FPS` is LeRobot's `libero` default; no file writes its value beside an fps or as a rate in Hz."""
+    assert bound_copies(CODE, "fps", LIBERO_FPS) == []
+    assert mentions(CODE, rf"\b{LIBERO_FPS} ?Hz\b") == []
+
+
+def test_the_paraphrase_count_is_written_in_one_place():
+    count, defined = PARAPHRASES_PER_INSTRUCTION, "src/lerobot_cotinyvla/data/paraphrase.py"
+    assert bound_copies(CODE, "paraphrase", count) == [definition(defined, "PARAPHRASES_PER_INSTRUCTION")]
+    assert mentions(CODE, rf"\b{count} (paraphrases|per instruction)\b") == []
+
+
+def test_no_code_restates_the_experts_measured_episode_lengths():
+    """The expert's episode lengths are measurements of one recording: they belong in benchmarks/results, not
+    beside the code, where the next change to the expert leaves them stale."""
+    assert mentions(CODE, r"expert\b.*\b\d+-\d+ (control )?steps\b") == []
 
 
 def finger_gap_formulas(path: Path) -> int:

@@ -1,7 +1,7 @@
 # Franka Kitchen (Gymnasium-Robotics FrankaKitchen-v1) sub-tasks with CoTinyVLA's two views and an instruction each
 # (`--env.type=cotinyvla_kitchen`; docs/kitchen.md): task 0 opens the microwave door, task 1 turns
 # on the light switch (the two the scripted expert records), 2-6 the env's other sub-tasks. 9-dim joint-position
-# state and joint-velocity actions at 12.5 Hz; 280 steps is the env's own budget. Rendered at 128x128, the size
+# state and joint-velocity actions at 12.5 Hz; `episode_length` is the env's own budget. Rendered at 128x128, the size
 # `cotinyvla demos --suite franka_kitchen` records by default here; set --env.observation_height/width to your data's.
 #   lerobot-eval --config_path=configs/env/kitchen.yaml --policy.path=CHECKPOINT --output_dir=OUTPUT_DIR
 env:

@@ -1,5 +1,5 @@
-# LIBERO-object under the paper's protocol: 50 trials per task, a 280-step budget (OpenVLA-OFT's caps), episode k
-# of a task on its init state k with a seed derived from seed 7, the suite and the task, at any
+# LIBERO-object under the paper's protocol: 50 trials per task, its step budget (OpenVLA-OFT's caps), episode k
+# of a task on its init state k with a seed derived from the evaluation seed, the suite and the task, at any
 # --eval.batch_size (`--env.type=cotinyvla_libero`; docs/evaluation.md). Rendered at 256x256, the
 # resolution of the public LIBERO datasets and of `cotinyvla demos` (LeRobot's default is 360x360);
 # set --env.observation_height/width to your training data's. Add --env.records_dir=OUTPUT_DIR/records

@@ -1,5 +1,5 @@
 # LIBERO-Plus libero_object: its 2518 perturbed tasks, one rollout each (the benchmark's protocol), with the
-# paper's 280-step budget and evaluation seed 7. Needs LIBERO-plus in place of hf-libero
+# paper's step budget and evaluation seed. Needs LIBERO-plus in place of hf-libero
 # (benchmarks/libero_plus_env.sh). Whole suite in one process:
 #   lerobot-eval --config_path=configs/env/libero_plus_object.yaml --policy.path=CHECKPOINT --output_dir=OUT
 # or in shards (`cotinyvla libero-plus shards --suite libero_object --shards N --out SHARDS`), merged with

@@ -1,5 +1,5 @@
 # LIBERO-Plus libero_spatial: its 2402 perturbed tasks, one rollout each (the benchmark's protocol), with the
-# paper's 220-step budget and evaluation seed 7. Needs LIBERO-plus in place of hf-libero
+# paper's step budget and evaluation seed. Needs LIBERO-plus in place of hf-libero
 # (benchmarks/libero_plus_env.sh). Whole suite in one process:
 #   lerobot-eval --config_path=configs/env/libero_plus_spatial.yaml --policy.path=CHECKPOINT --output_dir=OUT
 # or in shards (`cotinyvla libero-plus shards --suite libero_spatial --shards N --out SHARDS`), merged with

@@ -1,5 +1,5 @@
 # Offline robustness suite on libero_object: the stock task (level 0) and seven perturbation axes x five levels, one
-# lerobot-eval task group per cell (libero_object@camera-3, ...), 10 trials per task and cell, the paper's 280-step
+# lerobot-eval task group per cell (libero_object@camera-3, ...), 10 trials per task and cell, the paper's step
 # budget, episode k on init state k with the same seed in every cell (docs/robustness.md, "Robustness offline"). Runs on stock
 # LIBERO with the offline assets; its numbers are not LIBERO-Plus numbers. One axis or level: --env.axis=camera
 # --env.level=0,3. `cotinyvla report OUTPUT_DIR` gives success per axis and level.

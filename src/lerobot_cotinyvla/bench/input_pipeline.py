@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
+from lerobot_cotinyvla.envs.libero import LIBERO_FPS, THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.policy.configuration_cotinyvla import CoTinyVLAConfig
 from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post_processors
 
@@ -46,7 +46,7 @@ def write_video_dataset(root: Path, episodes: int = 4, frames: int = 100, size: 
     }
     features["observation.state"] = {"dtype": "float32", "shape": (8,), "names": None}
     features["action"] = {"dtype": "float32", "shape": (7,), "names": None}
-    dataset = LeRobotDataset.create(repo_id="local/input_pipeline", fps=20, features=features, root=root)
+    dataset = LeRobotDataset.create(repo_id="local/input_pipeline", fps=LIBERO_FPS, features=features, root=root)
     rng = np.random.default_rng(0)
     for episode in range(episodes):
         for t in range(frames):

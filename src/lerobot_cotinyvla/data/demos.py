@@ -40,11 +40,9 @@ from lerobot_cotinyvla.data.kitchen_expert import SCRIPTS
 from lerobot_cotinyvla.data.rule_teacher import plan_units
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
 from lerobot_cotinyvla.envs.kitchen import KITCHEN_ACTIONS, KITCHEN_FPS, KITCHEN_JOINTS, KITCHEN_SUITE, KITCHEN_TASKS
-from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, THIRD_PERSON_KEY, WRIST_KEY, suite_instructions
+from lerobot_cotinyvla.envs.libero import LIBERO_FPS, PROTOCOL_SEED, THIRD_PERSON_KEY, WRIST_KEY, suite_instructions
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
 from lerobot_cotinyvla.robot_profiles import FRANKA_KITCHEN, LIBERO_PANDA
-
-LIBERO_FPS = 20
 
 
 def libero_features(image_size: int) -> dict:
@@ -169,7 +167,7 @@ def record_demos(
     """Run the expert on each (suite, task_id) and record its episodes into a new dataset at ``root``.
 
     Episode ``e`` of a task starts from LIBERO's init state ``e`` in the scene lerobot-eval's protocol
-    env (`--env.type=cotinyvla_libero`) gives episode ``e`` at ``seed`` (the protocol's 7 by default:
+    env (`--env.type=cotinyvla_libero`) gives episode ``e`` at ``seed`` (default: the protocol's, PROTOCOL_SEED;
     `envs.libero.episode_seed`) and is followed by ``noisy_repeats`` episodes from the same init state whose executed
     position actions carry correlated noise of standard deviation ``action_noise``. ``expert``: the
     LIBERO expert's settings (default `ExpertSettings()`). ``workers``: simulator processes (default one

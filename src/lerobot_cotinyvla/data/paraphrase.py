@@ -1,4 +1,4 @@
-"""The paper's paraphrase procedure: 40 LIBERO instructions x 20 paraphrases = 800, seeded.
+"""The paper's paraphrase procedure: PARAPHRASES_PER_INSTRUCTION paraphrases of each LIBERO instruction, seeded.
 
 Each paraphrase combines three controlled substitutions (paper, Sec. 3.4):
 - verb substitution from a controlled vocabulary (`pick up` -> grab, lift, fetch, retrieve, ...);
@@ -27,7 +27,7 @@ from rapidfuzz.distance import Levenshtein
 from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, leading_verb, suite_instructions
 from lerobot_cotinyvla.errors import InputError
 
-PARAPHRASES_PER_INSTRUCTION = 20
+PARAPHRASES_PER_INSTRUCTION = 20  # the paper's count
 REGISTER_MARKER_PROBABILITY = 1 / 6
 # Probabilities of keeping a phrase as it is (tuned so the set's statistics sit near the paper's).
 KEEP_OBJECT, KEEP_RELATION, KEEP_SECOND_VERB = 0.2, 0.25, 0.15

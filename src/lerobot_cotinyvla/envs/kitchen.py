@@ -38,6 +38,8 @@ from lerobot_cotinyvla.errors import InputError
 ENV_TYPE = "cotinyvla_kitchen"
 KITCHEN_SUITE = "franka_kitchen"
 KITCHEN_FPS = 12
+# FrankaKitchen-v1's own step budget (the `max_episode_steps` of its Gymnasium-Robotics registration).
+KITCHEN_EPISODE_LENGTH = 280
 STATE_DIM = ACTION_DIM = 9
 # The names of the 9 state entries and of the 9 actions, in datasets and in the env LeRobot describes.
 KITCHEN_JOINTS = (*(f"joint{i}" for i in range(1, 8)), "finger_right", "finger_left")
@@ -159,7 +161,7 @@ class KitchenTaskEnv(gym.Env):
             self._env.close()
 
 
-def make_kitchen_env(task_id: int, image_size: int = 128, episode_length: int = 280) -> gym.Env:
+def make_kitchen_env(task_id: int, image_size: int = 128, episode_length: int = KITCHEN_EPISODE_LENGTH) -> gym.Env:
     """A Kitchen sub-task cut after ``episode_length`` control steps by gymnasium's `TimeLimit` (whose
     `_max_episode_steps` is where LeRobot reads its step budget)."""
     env = gym.wrappers.TimeLimit(KitchenTaskEnv(task_id, image_size), max_episode_steps=episode_length)
@@ -174,14 +176,14 @@ class CoTinyVLAKitchenEnv(EnvConfig):
     """Franka Kitchen sub-tasks for lerobot-eval.
 
     task_ids: sub-tasks by index into KITCHEN_TASKS (None: all seven; the scripted expert covers 0 and 1).
-    episode_length: control steps before a failed episode is cut (the env's own default: 280).
+    episode_length: control steps before a failed episode is cut (default: the env's own, KITCHEN_EPISODE_LENGTH).
     observation_height / observation_width: rendered frame size; record and evaluate at the same one.
     """
 
     task: str = KITCHEN_SUITE
     task_ids: list[int] | None = None
     fps: int = KITCHEN_FPS
-    episode_length: int = 280
+    episode_length: int = KITCHEN_EPISODE_LENGTH
     observation_height: int = 128
     observation_width: int = 128
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from lerobot.envs.configs import LiberoEnvConfig
 from lerobot.utils.constants import OBS_IMAGES
 
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError
@@ -61,6 +62,17 @@ def prepare_libero(assets: str | Path | None = None) -> None:
 
 
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+# The suites whose tasks share one scene: their BDDL files differ only in the language line, the object of
+# interest and the goal predicate, so one task's init states are states of another's scene
+# (`--env.init_states_from`) and only the instruction tells two tasks' episodes apart.
+ONE_SCENE_SUITES = ("libero_goal",)
+# The paper's step budget per suite, in LIBERO_SUITES' order (OpenVLA-OFT's caps): where its protocol cuts a
+# failed episode, on standard LIBERO, LIBERO-Plus and the offline robustness suite alike. LeRobot's own
+# `TASK_SUITE_MAX_STEPS`, what `--env.type=libero` cuts at without an `episode_length`, allows libero_spatial more.
+PROTOCOL_EPISODE_LENGTHS = dict(zip(LIBERO_SUITES, (220, 280, 300, 520), strict=True))
+# LIBERO's control rate, LeRobot's `libero` default (robosuite's default control frequency): a recorded row and
+# an executed action are one control step.
+LIBERO_FPS = LiberoEnvConfig.fps
 # The feature keys of LIBERO's two views, as LeRobot's LIBERO integration names them (its default
 # `camera_name_mapping` under `observation.images.`) and its public datasets do.
 THIRD_PERSON_KEY = f"{OBS_IMAGES}.image"
@@ -70,7 +82,7 @@ PROTOCOL_SEED = 7
 
 
 def episode_seed(seed: int, suite: str, task_id: int, episode: int) -> int:
-    """The seed of episode ``episode`` of a task, from a run's seed (the protocol's evaluation seed is 7).
+    """The seed of episode ``episode`` of a task, from a run's seed (the protocol's: PROTOCOL_SEED).
 
     A LIBERO scene is its init state *and* its seed: the init state sets every joint, but the fixtures
     without one (the cabinet, the stove, the caddy) are placed at reset by robosuite's placement sampler,
@@ -131,10 +143,9 @@ def render_fast(robosuite_env) -> None:
 
     Without a GPU, MuJoCo renders through Mesa's software EGL, where a LIBERO frame costs the same at
     64x64 as at full size: its 4x multisampled buffer and the second pass that mirrors the scene in the
-    table's reflective material dominate. Without both a LIBERO env step (two cameras, 64x64) took 0.076 s
-    instead of 0.20 s on 2 cores (`benchmarks/libero_render_cpu.py`). The frames differ from LIBERO's at
-    edges and on the table's sheen (4 of 255 per pixel on average), so a policy is evaluated the way its
-    demonstrations were rendered.
+    table's reflective material dominate; without both, an env step costs a fraction of LIBERO's
+    (benchmarks/results/libero_render_cpu.md). The frames differ from LIBERO's at edges and on the table's
+    sheen, so a policy is evaluated the way its demonstrations were rendered.
     """
     import mujoco
 

@@ -22,12 +22,11 @@ from pathlib import Path
 import yaml
 
 from lerobot_cotinyvla.atomic_files import replace_atomically
+from lerobot_cotinyvla.envs.libero import LIBERO_SUITES, PROTOCOL_EPISODE_LENGTHS, PROTOCOL_SEED
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError, OutputExistsError
 from lerobot_cotinyvla.eval.run_folder import eval_info_file
 
 METADATA_FILE = "task_classification.json"
-# The paper's budgets per suite (OpenVLA-OFT's caps), as for standard LIBERO.
-EPISODE_LENGTHS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
 # LIBERO-Plus's seven perturbation axes (the offline suite and the report use the same), in the paper's column
 # order, each with its category name in the task metadata.
 CATEGORY_OF_AXIS = {
@@ -73,7 +72,7 @@ def load_task_metadata(path: str | Path | None = None) -> dict[str, list[Perturb
         )
     raw = json.loads(file.read_text())
     suites = {}
-    for suite in EPISODE_LENGTHS:
+    for suite in LIBERO_SUITES:
         entries = raw.get(suite)
         if not isinstance(entries, list) or not entries:
             raise InputError(f"{file}: {suite}: expected a list of tasks")
@@ -108,8 +107,8 @@ def write_shard_configs(
     suite: str, shards: int, out: str | Path, metadata: dict[str, list[PerturbedTask]], image_size: int = 256
 ) -> list[Path]:
     """One `lerobot-eval --config_path` file per shard of ``suite``; existing files are never replaced."""
-    if suite not in EPISODE_LENGTHS:
-        raise InputError(f"suite: expected one of {list(EPISODE_LENGTHS)}, got {suite!r}")
+    if suite not in LIBERO_SUITES:
+        raise InputError(f"suite: expected one of {list(LIBERO_SUITES)}, got {suite!r}")
     out = Path(out)
     paths = [out / f"{suite}_shard{index:03d}.yaml" for index in range(shards)]
     existing = [str(p) for p in paths if p.exists()]
@@ -122,12 +121,12 @@ def write_shard_configs(
                 "type": "libero_plus",
                 "task": suite,
                 "task_ids": list(task_ids),
-                "episode_length": EPISODE_LENGTHS[suite],
+                "episode_length": PROTOCOL_EPISODE_LENGTHS[suite],
                 "observation_height": image_size,
                 "observation_width": image_size,
             },
             "eval": {"n_episodes": 1, "batch_size": 1},
-            "seed": 7,
+            "seed": PROTOCOL_SEED,
         }
         header = f"# LIBERO-Plus {suite}, tasks {task_ids.start}-{task_ids.stop - 1}: one rollout per task.\n"
         path.write_text(header + yaml.safe_dump(config, sort_keys=False, default_flow_style=None))
@@ -165,7 +164,7 @@ def merge_shards(shard_runs: list[str | Path], out: str | Path, metadata: dict[s
                 f"{_ranges(extra) or 'none'} of 0-{len(metadata[suite]) - 1}"
             )
     per_task = []
-    for suite, task_id in sorted(tasks, key=lambda k: (list(EPISODE_LENGTHS).index(k[0]), k[1])):
+    for suite, task_id in sorted(tasks, key=lambda k: (LIBERO_SUITES.index(k[0]), k[1])):
         task = metadata[suite][task_id]
         per_task.append(
             {**tasks[suite, task_id], "perturbation": {"name": task.name, "axis": task.axis, "level": task.level}}

@@ -1,8 +1,8 @@
 """`cotinyvla robustness-grid`: one third-person frame per axis and level of the offline suite, as one picture.
 
-Each frame is the first observation of episode 0 of one task (init state 0, evaluation seed 7) in its cell, exactly
-what a policy sees at the start of that episode in `--env.type=cotinyvla_libero_robust`; the language row shows the
-instruction the policy is given instead, since its image is the stock one.
+Each frame is the first observation of episode 0 of one task (init state 0, the protocol's evaluation seed) in its
+cell, exactly what a policy sees at the start of that episode in `--env.type=cotinyvla_libero_robust`; the language
+row shows the instruction the policy is given instead, since its image is the stock one.
 """
 
 from __future__ import annotations
@@ -16,8 +16,6 @@ from lerobot_cotinyvla.atomic_files import replace_atomically
 from lerobot_cotinyvla.envs.perturbations import AXES, CONTROL, Cell
 from lerobot_cotinyvla.errors import InputError, OutputExistsError
 
-SEED = 7
-
 
 def cell_frames(
     suite: str, task_id: int, axes: tuple[str, ...], levels: tuple[int, ...], size: int
@@ -26,7 +24,7 @@ def cell_frames(
     from LeRobot's `make_env` as lerobot-eval builds and seeds it."""
     from lerobot.envs import make_env
 
-    from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, prepare_libero
+    from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED, THIRD_PERSON_KEY, prepare_libero
     from lerobot_cotinyvla.envs.perturbations import parse_task_group
     from lerobot_cotinyvla.envs.robustness_suite import CoTinyVLARobustLiberoEnv
 
@@ -43,7 +41,7 @@ def cell_frames(
     for group, tasks in make_env(config, n_envs=1, use_async_envs=False).items():
         env = tasks[task_id]
         try:
-            observation, _ = env.reset(seed=[SEED])
+            observation, _ = env.reset(seed=[PROTOCOL_SEED])
             _, cell = parse_task_group(group)
             frames[cell] = (observation[THIRD_PERSON_KEY][0], env.call("task_description")[0])
         finally:

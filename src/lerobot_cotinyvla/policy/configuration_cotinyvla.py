@@ -10,7 +10,7 @@ from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_cotinyvla.envs.libero import THIRD_PERSON_KEY, WRIST_KEY
+from lerobot_cotinyvla.envs.libero import LIBERO_FPS, THIRD_PERSON_KEY, WRIST_KEY
 from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.policy.inference.interventions import Intervention
 from lerobot_cotinyvla.policy.optimizer import FusedAdamWConfig  # noqa: F401  (registers 0.6 configs' adamw_fused)
@@ -49,14 +49,14 @@ class CoTinyVLAConfig(PreTrainedConfig):
             your dataset names them differently.
         frame_stride: history frames are `frame_stride` control steps apart (env steps at env_fps
             Hz), in training and in evaluation alike; 1 (default) is the paper's eight consecutive
-            control steps (0.4 s at LIBERO's 20 Hz). A dataset row is taken to be one control step,
-            whatever fps its `meta/info.json` states: the public LIBERO LeRobot datasets are labelled
-            10 fps but hold one row per 20 Hz step, and policies execute their chunks one row per step.
+            control steps. A dataset row is taken to be one control step, whatever fps its
+            `meta/info.json` states: the public LIBERO LeRobot datasets are labelled 10 fps but hold one
+            row per control step of LIBERO's env, and policies execute their chunks one row per step.
         state_dim / action_dim: sizes of `observation.state` and `action`; unset, they are the dataset's
             (LIBERO: 8 and 7, Franka Kitchen: 9 and 9) and are saved with the checkpoint. A size given
             here must match the dataset's.
         dataset_fps: only for a dataset whose rows really are subsampled from the controller: the rate
-            its rows were recorded at (e.g. 10 for every other step of a 20 Hz controller). A row is
+            its rows were recorded at (e.g. half env_fps for every other control step). A row is
             then env_fps / dataset_fps control steps (a whole number): frame_stride must span whole
             rows, and each executed row's action is held for that many steps, so a chunk of
             chunk_size rows lasts as long in execution as in the recording.
@@ -172,7 +172,7 @@ class CoTinyVLAConfig(PreTrainedConfig):
     views: str = "both"
     frames_per_view: int = 8
     frame_stride: int = 1
-    env_fps: int = 20
+    env_fps: int = LIBERO_FPS
     dataset_fps: int | None = None
     image_size: int = 224
     state_dim: int | None = None

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from transformers.trainer_pt_utils import get_parameter_names
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.data.paraphrase import PARAPHRASES_PER_INSTRUCTION
 from lerobot_cotinyvla.errors import InputError, InputNotFoundError
 from lerobot_cotinyvla.policy.backbone import save_backbone_files
 from lerobot_cotinyvla.policy.configuration_cotinyvla import MIXED_PRECISION, CoTinyVLAConfig
@@ -346,6 +347,6 @@ def check_paraphrases_exist(config: CoTinyVLAConfig, dataset_meta) -> None:
         raise InputError(
             f"paraphrase_prob={config.paraphrase_prob} but dataset {dataset_meta.repo_id} has no paraphrase "
             f"('task_aug') rows to swap in for {len(missing)} episode(s), instruction(s) {instructions}: write them "
-            "with `cotinyvla annotate` (20 per instruction; it lists those its lexicon cannot paraphrase, give "
-            "those with --paraphrases JSON) or pass --policy.paraphrase_prob=0"
+            f"with `cotinyvla annotate` ({PARAPHRASES_PER_INSTRUCTION} per instruction; it lists those its lexicon "
+            "cannot paraphrase, give those with --paraphrases JSON) or pass --policy.paraphrase_prob=0"
         )

@@ -14,6 +14,7 @@ import gymnasium as gym
 
 from lerobot_cotinyvla.envs.kitchen import (
     KITCHEN_ACTIONS,
+    KITCHEN_EPISODE_LENGTH,
     KITCHEN_FPS,
     KITCHEN_JOINTS,
     KITCHEN_SUITE,
@@ -28,7 +29,7 @@ def make_env(
     use_async_envs: bool = False,
     task_ids: list[int] | None = None,
     image_size: int = 128,
-    episode_length: int = 280,
+    episode_length: int = KITCHEN_EPISODE_LENGTH,
 ) -> dict[str, dict[int, gym.vector.SyncVectorEnv]]:
     """`{franka_kitchen: {task_id: vector env}}`, all seven sub-tasks when ``task_ids`` is None.
 
