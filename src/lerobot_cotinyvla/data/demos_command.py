@@ -24,7 +24,8 @@ def add_demos_command(subcommands) -> None:
         "--seed",
         type=int,
         default=PROTOCOL_SEED,
-        help="scenes and noise; at the evaluation protocol's seed (7) lerobot-eval replays the recorded scenes",
+        help="scenes and noise; at the evaluation protocol's seed (the default, %(default)s) lerobot-eval replays the "
+        "recorded scenes",
     )
     parser.add_argument("--keep-failures", action="store_true", help="also keep episodes the expert failed")
     parser.add_argument(
@@ -59,8 +60,8 @@ def add_demos_command(subcommands) -> None:
     parser.add_argument(
         "--fast-render",
         action="store_true",
-        help="LIBERO frames without multisampling and reflections, 2.6x faster on a CPU (evaluate with "
-        "--env.fast_render=true)",
+        help="LIBERO frames without multisampling and reflections: env steps 2.47-3.72x faster on a 2-core CPU "
+        "(benchmarks/results/libero_render_cpu.md); evaluate with --env.fast_render=true",
     )
     parser.add_argument("--report", help="write the per-task success table (markdown) here")
     parser.set_defaults(run=run_demos)
