@@ -24,6 +24,7 @@ from lerobot_cotinyvla.envs.libero import (
     prepare_libero,
 )
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv, envhub_observation
+from lerobot_cotinyvla.errors import InputError
 from lerobot_cotinyvla.eval.episode_records import read_records
 from lerobot_cotinyvla.report.report import build_report
 
@@ -144,6 +145,56 @@ def test_episode_seeds_derive_from_the_seed_suite_task_and_episode():
     assert episode_seed(7, "libero_goal", 3, 4) != episode_seed(8, "libero_goal", 3, 4)
 
 
+def first_observations(config: CoTinyVLALiberoEnv, episodes: int) -> dict[int, list[tuple[dict, str]]]:
+    """Per task, each episode's first observation (lerobot-eval's seeds) and the instruction it is told."""
+    envs = make_env(config, n_envs=1, use_async_envs=False)
+    first = {}
+    try:
+        for task_id, vector_env in envs[config.task].items():
+            first[task_id] = []
+            for episode in range(episodes):
+                observation, _ = vector_env.reset(seed=[7 + episode])
+                first[task_id].append((observation, vector_env.call("task_description")[0]))
+    finally:
+        for vector_env in envs[config.task].values():
+            vector_env.close()
+    return first
+
+
+def test_swapped_init_states_start_a_task_in_the_other_tasks_scene_told_its_own_instruction():
+    """`init_states_from`: libero_goal's plate task (8) started from the stove task's (1) init states and scene
+    sees, pixel for pixel, what the stove task's own episode sees, and is told to put the bowl on the plate."""
+    fields = {"task": "libero_goal", "task_ids": [8, 1]}
+    own = first_observations(protocol_config(2, **fields), episodes=2)
+    swapped = first_observations(protocol_config(2, init_states_from=[1, 8], **fields), episodes=2)
+    for task_id, other in ((8, 1), (1, 8)):
+        for episode in range(2):
+            observation, instruction = swapped[task_id][episode]
+            assert instruction == own[task_id][episode][1] != own[other][episode][1]
+            for key, value in observation.items():
+                np.testing.assert_array_equal(value, own[other][episode][0][key], err_msg=f"{task_id}, {key}")
+    assert not np.array_equal(own[8][0][0][THIRD_PERSON_KEY], own[1][0][0][THIRD_PERSON_KEY])
+
+
+@pytest.mark.parametrize(
+    ("fields", "field"),
+    [
+        ({"task_ids": [8, 1], "init_states_from": [1]}, "init_states_from"),
+        ({"task_ids": None, "init_states_from": [1]}, "init_states_from"),
+        ({"task_ids": [8, 8], "init_states_from": [1, 2]}, "task_ids"),
+    ],
+)
+def test_init_states_from_needs_one_other_task_per_task(fields, field):
+    with pytest.raises(InputError, match=f"^{field}: "):
+        CoTinyVLALiberoEnv(task="libero_goal", **fields)
+
+
+def test_init_states_from_refuses_a_task_the_suite_lacks():
+    config = protocol_config(2, task="libero_goal", task_ids=[8], init_states_from=[10])
+    with pytest.raises(InputError, match="^init_states_from: libero_goal has tasks 0-9"):
+        config.vector_envs(n_envs=1)
+
+
 def run_lerobot_eval(folder: Path, out: Path, batch_size: int, n_episodes: int) -> None:
     command = [
         str(Path(sys.executable).with_name("lerobot-eval")),
@@ -212,9 +263,9 @@ def test_closing_a_recording_runs_envs_stops_its_recorder_listening_for_chunks(t
     episodes get their chunks though lerobot-eval closes the task's envs before the next task's start, and after
     the run no later evaluation feeds it."""
     from lerobot.envs.utils import close_envs
-    from test_episode_records import chunk
 
     from lerobot_cotinyvla.policy.inference import records
+    from tests.support.eval_outputs import chunk
 
     prepare_libero()
     listening = len(records._chunk_listeners)

@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
+from lerobot_cotinyvla.data.paraphrase import PARAPHRASES_PER_INSTRUCTION
 from lerobot_cotinyvla.eval.episode_records import read_records
+from lerobot_cotinyvla.quickstart import QUICKSTART_SUITE, QUICKSTART_TASK_IDS
 from lerobot_cotinyvla.reasoning import parse_plan, parse_think
 
 pytestmark = pytest.mark.skipif(
@@ -28,11 +30,11 @@ def run_quickstart(output: Path, *options: str, timeout: int) -> subprocess.Comp
 
 
 def test_quickstart_runs_end_to_end(tmp_path):
+    """The default tasks, one same-scene pair of libero_goal's: each is evaluated from its training init state,
+    a held-out one and, swapped, from the other task's training init state told its own instruction."""
     output = tmp_path / "qs"
     result = run_quickstart(
         output,
-        "--task-ids",
-        "0",
         "--episodes-per-task",
         "1",
         "--max-steps",
@@ -49,31 +51,48 @@ def test_quickstart_runs_end_to_end(tmp_path):
         "0",
         timeout=900,
     )
+    first, second = QUICKSTART_TASK_IDS
     assert (output / "loss_curve.png").stat().st_size > 1000
     checkpoint = output / "train" / "checkpoints" / "last" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file()
     assert str(checkpoint.resolve()) in result.stdout
-    assert "| libero_spatial | 0 |" in result.stdout and "1/1" in result.stdout  # the expert's episode succeeded
+    for task in (first, second):  # the expert's episodes succeeded
+        assert re.search(rf"\| {QUICKSTART_SUITE} \| {task} \| put the bowl .* \| 1/1 \|", result.stdout)
     labels = CoTLabelIndex.from_dataset(output / "dataset").labels(0, 0.0)
-    assert labels.plan.startswith("1. reach the black bowl") and labels.think.startswith("Phase: step 1:")
-    assert len(labels.paraphrases) == 20
-    # The checkpoint ran in closed loop on its training task and init state and on one held-out init
-    # state, and reported the success of each apart.
+    assert labels.plan.startswith("1. reach the bowl") and labels.think.startswith("Phase: step 1:")
+    assert len(labels.paraphrases) == PARAPHRASES_PER_INSTRUCTION
     report = (output / "eval" / "closed_loop.md").read_text()
-    training, held_out = report.split("Episodes from held-out init states:")
-    for part in (training, held_out):
-        assert re.search(r"\| libero_spatial \| 0 \| pick up the black bowl .* \| [01]/1 \|", part)
-    assert re.search(r"closed-loop success \d+% on training init states; \d+% on held-out init states", result.stdout)
+    training, rest = report.split("Episodes from held-out init states:")
+    held_out, swapped = rest.split("Episodes from training init states of another task, swapped instructions:")
+    for part in (training, held_out, swapped):
+        for task in (first, second):
+            assert re.search(rf"\| {QUICKSTART_SUITE} \| {task} \| put the bowl .* \| [01]/1 \|", part)
+    assert re.search(
+        r"closed-loop success \d+% on training init states; \d+% on held-out init states; "
+        r"\d+% on training init states of another task, swapped instructions",
+        result.stdout,
+    )
     info = json.loads((output / "eval" / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 2
-    assert "Episode 1 PLAN (THINK video: records/videos/libero_spatial_task0_episode0.mp4):" in report
+    assert info["overall"]["n_episodes"] == 4
+    video = f"records/videos/{QUICKSTART_SUITE}_task{first}_episode0.mp4"
+    assert f"PLAN (THINK video: {video}):" in report
     assert "THINK of chunk 2:" in report  # 40 steps: five chunks
-    assert (output / "eval" / "records" / "videos" / "libero_spatial_task0_episode0.mp4").stat().st_size > 1000
-    records = read_records(output / "eval" / "records")
-    assert [(r["episode"], r["init_state"], len(r["chunks"])) for r in records] == [(0, 0, 5), (1, 1, 5)]
-    assert [r["success"] for r in records] == info["per_task"][0]["metrics"]["successes"]
+    assert (output / "eval" / video).stat().st_size > 1000
+    own = read_records(output / "eval" / "records")
+    assert [(r["task_id"], r["init_state_task_id"], r["init_state"], len(r["chunks"])) for r in own] == [
+        (task, task, state, 5) for task in sorted((first, second)) for state in (0, 1)
+    ]
+    assert [r["success"] for r in own] == [s for task in info["per_task"] for s in task["metrics"]["successes"]]
+    swapped_records = read_records(output / "eval_swapped" / "records")
+    assert sorted((r["task_id"], r["init_state_task_id"], r["init_state"]) for r in swapped_records) == sorted(
+        [(first, second, 0), (second, first, 0)]
+    )
+    instructions = {r["task_id"]: r["task"] for r in own}
+    assert all(r["task"] == instructions[r["task_id"]] for r in swapped_records)  # told its own instruction
+    assert f"task {first} from init state 0 of task {second}" in report
+    assert f"task {second} from init state 0 of task {first}" in report
     summary = (output / "eval" / "report" / "report.md").read_text()
-    assert "| libero_spatial | 0 |" in summary and "## Reasoning consistency" in summary
+    assert f"| {QUICKSTART_SUITE} | {first} |" in summary and "## Reasoning consistency" in summary
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ from init state k, and every episode leaves a record (PLAN, THINKs, measured gri
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +38,8 @@ class ClosedLoopEpisode:
     success: bool
     reasoning: list[tuple[str | None, str | None]]  # (PLAN, THINK) of each chunk
     init_state: int  # episode k of a task starts from its init state k
-    video: str | None  # the THINK video, relative to the records folder
+    video: Path | None  # the THINK video
+    init_state_task_id: int  # the task whose init state (and scene) it started from: its own or, swapped, another's
 
 
 @dataclass
@@ -45,21 +47,34 @@ class ClosedLoopResult:
     episodes: list[ClosedLoopEpisode]  # per task in order; episode k of a task starts from init state k
     info: dict  # eval_policy_all's result, as lerobot-eval writes it to eval_info.json
     trained_init_states: int  # init states 0..n-1 were in the training data; later ones are held out
+    folders: list[Path]  # the evaluations' output folders (eval_info.json, records)
 
     def split(self) -> dict[str, list[ClosedLoopEpisode]]:
-        """The episodes from training init states and, if any, those from held-out ones."""
-        parts = {
-            "training init states": [e for e in self.episodes if e.init_state < self.trained_init_states],
-            "held-out init states": [e for e in self.episodes if e.init_state >= self.trained_init_states],
-        }
-        return {name: episodes for name, episodes in parts.items() if episodes}
+        """The episodes from training init states and, if any, from held-out ones, each from the task's own
+        init states and, if any, swapped: from another task's (the same scene told another instruction)."""
+        parts: dict[str, list[ClosedLoopEpisode]] = {}
+        for episode in self.episodes:
+            states = "training" if episode.init_state < self.trained_init_states else "held-out"
+            swapped = " of another task, swapped instructions" if episode.init_state_task_id != episode.task_id else ""
+            parts.setdefault(f"{states} init states{swapped}", []).append(episode)
+        order = ["training init states", "held-out init states"]
+        return dict(sorted(parts.items(), key=lambda part: order.index(part[0]) if part[0] in order else len(order)))
 
     def success_rates(self) -> dict[str, float]:
         return {name: sum(e.success for e in part) / len(part) for name, part in self.split().items()}
 
     def success_tables(self) -> str:
-        """Markdown: success per task, for training and held-out init states apart."""
+        """Markdown: success per task, for training and held-out init states and swapped instructions apart."""
         return "\n\n".join(f"Episodes from {name}:\n\n{success_table(part)}" for name, part in self.split().items())
+
+    def __add__(self, other: ClosedLoopResult) -> ClosedLoopResult:
+        """Two evaluations of one checkpoint as one result (each keeps its own eval_info.json)."""
+        return ClosedLoopResult(
+            self.episodes + other.episodes,
+            {"evaluations": [self.info, other.info]},
+            self.trained_init_states,
+            self.folders + other.folders,
+        )
 
 
 def evaluate_checkpoint(
@@ -69,15 +84,16 @@ def evaluate_checkpoint(
     suite: str,
     task_ids: list[int],
     episodes_per_task: int,
-    episode_length: int,
+    episode_length: int | None,
     image_size: int,
     trained_init_states: int,
     seed: int = PROTOCOL_SEED,
     fast_render: bool = False,
+    init_states_from: list[int] | None = None,
 ) -> ClosedLoopResult:
     """``episodes_per_task`` episodes of each task from init states 0, 1, ...; the first
-    ``trained_init_states`` of them are the ones the checkpoint was trained on (``fast_render``: see
-    `CoTinyVLALiberoEnv`). Writes ``out``'s
+    ``trained_init_states`` of them are the ones the checkpoint was trained on (``fast_render``,
+    ``init_states_from``: see `CoTinyVLALiberoEnv`). Writes ``out``'s
     ``eval_info.json`` (as lerobot-eval does) and its records folder."""
     prepare_libero()
     out.mkdir(parents=True, exist_ok=True)
@@ -90,6 +106,7 @@ def evaluate_checkpoint(
         records_dir=str(out / RECORDS_FOLDER),
         think_videos="first:1",
         fast_render=fast_render,
+        init_states_from=init_states_from,
     )
     policy_config = PreTrainedConfig.from_pretrained(checkpoint)
     policy_config.pretrained_path = Path(checkpoint)
@@ -126,22 +143,26 @@ def evaluate_checkpoint(
             r["success"],
             [(r["plan"], c["think"]) for c in r["chunks"]],
             r["init_state"],
-            r["video"],
+            out / RECORDS_FOLDER / r["video"] if r["video"] else None,
+            r["init_state_task_id"],
         )
         for r in sorted(read_records(out / RECORDS_FOLDER), key=lambda r: (r["task_id"], r["episode"]))
     ]
-    return ClosedLoopResult(episodes, info, trained_init_states)
+    return ClosedLoopResult(episodes, info, trained_init_states, [out])
 
 
 def write_closed_loop_report(result: ClosedLoopResult, out: Path) -> Path:
-    """In ``out`` (the evaluation's folder): `cotinyvla report`'s files under ``report/`` and a markdown
-    page, ``closed_loop.md``: success per task, reasoning samples, the THINK videos."""
-    write_report(build_report([str(out)]), out / "report")
+    """In ``out`` (the first evaluation's folder): `cotinyvla report`'s files of the result's evaluations under
+    ``report/`` and a markdown page, ``closed_loop.md``: success per task, reasoning samples, the THINK videos."""
+    write_report(build_report([str(folder) for folder in result.folders]), out / "report")
     lines = [result.success_tables(), "", "PLAN and the first THINKs of each episode:", ""]
     for index, episode in enumerate(result.episodes, start=1):
         plan = episode.reasoning[0][0] if episode.reasoning else None
-        video = f" (THINK video: {RECORDS_FOLDER}/{episode.video})" if episode.video else ""
-        lines.append(f"Episode {index} PLAN{video}:\n\n```\n{plan}\n```\n")
+        video = f" (THINK video: {os.path.relpath(episode.video, out)})" if episode.video else ""
+        start = f"init state {episode.init_state} of task {episode.init_state_task_id}"
+        outcome = "solved" if episode.success else "not solved"
+        lines.append(f"Episode {index}, task {episode.task_id} from {start}, {outcome}: {episode.instruction!r}")
+        lines.append(f"\nPLAN{video}:\n\n```\n{plan}\n```\n")
         for chunk_index, (_, think) in enumerate(episode.reasoning[:3], start=1):
             lines.append(f"THINK of chunk {chunk_index}:\n\n```\n{think}\n```\n")
     report = out / "closed_loop.md"

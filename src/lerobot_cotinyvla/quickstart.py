@@ -6,9 +6,13 @@ loop on its training tasks and init states (LeRobot's evaluation loop): episode 
 video per task, `cotinyvla report`'s files, success per task and PLAN/THINK samples in
 `closed_loop.md`.
 
-The closed-loop step is an overfitting check, not a measure of generalisation: it shows that
-observations, image orientation, normalisation, chunk order and un-normalisation agree between
-training and evaluation.
+The default tasks are two of libero_goal's, which share one scene: the bowl to the plate and the bowl
+to the stove. Each is evaluated from its own training init states and, swapped, from the other task's
+(the same scene, told the other instruction, judged by that instruction's goal predicate). A policy
+that ignores its words scores about half on the swapped episodes; one that reads them scores as on its
+own. The closed-loop step is an overfitting check, not a measure of generalisation: it shows that the
+instruction, observations, image orientation, normalisation, chunk order and un-normalisation agree
+between training and evaluation.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import os
 import re
 import subprocess
 import sys
+from functools import partial
 from pathlib import Path
 
 from lerobot_cotinyvla.closed_loop_evaluation import evaluate_checkpoint, write_closed_loop_report
@@ -29,8 +34,9 @@ from lerobot_cotinyvla.data.demos import (
     recording_arguments,
     success_table,
 )
-from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
+from lerobot_cotinyvla.data.paraphrase import PARAPHRASES_PER_INSTRUCTION, libero_instructions, paraphrases_for
 from lerobot_cotinyvla.data.scripted_expert import ExpertSettings
+from lerobot_cotinyvla.envs.libero import ONE_SCENE_SUITES
 from lerobot_cotinyvla.errors import OutputExistsError
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
@@ -59,18 +65,20 @@ CPU_PRESET = {
     "policy.state_std_floor": "[0,0,0,0.05,0.05,0.05,0,0]",
     "policy.state_noise_std": "[0.005,0.005,0.005,0.05,0.05,0.05,0.002,0.002]",
 }
-# The libero_spatial tasks the quickstart records and evaluates by default: task 0 and task 2 (the bowl at the
-# table's centre), whose expert episodes are the shortest (115-128 steps clean against 188-228 for task 1),
-# so recording and evaluation cost least, and whose policies reached the PLAN's last steps (docs/training.md).
-QUICKSTART_TASK_IDS = (0, 2)
+# The suite and tasks the quickstart records and evaluates by default: libero_goal's "put the bowl on the stove"
+# and "put the bowl on top of the cabinet", one object carried from one scene to two places, so that only the
+# instruction says where. The plate task (8), the third such, is left out: the expert itself fails it from some
+# of its init states (benchmarks/results/scripted_expert_cpu.md) and the policy stalled above the plate.
+QUICKSTART_SUITE = "libero_goal"
+QUICKSTART_TASK_IDS = (1, 4)
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`), goes down onto the target at
 # no less than 0.3 of full speed (`place_min_speed`), and at the place height, anywhere within 3 cm of the place
 # point (`place_tolerance`), stands still for 4 steps before it opens (`place_hold_steps`). A policy trained on the
 # proportional creep stopped 2-3 mm above the state the expert opened in and never let go; one that stops 2 cm off
 # the place point (the plate's position is what 64x64 frames show least) was in a state the expert never left.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03, place_min_speed=0.3, place_tolerance=0.03, place_hold_steps=4)
-# Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): 2.6x faster env
-# steps on a CPU, about half of the recording's and the evaluation's minutes.
+# Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): a LIBERO step on a
+# CPU is dominated by them (benchmarks/results/libero_render_cpu.md).
 FAST_RENDER = True
 _LOSS_LINE = re.compile(r"step:\S+ .*?loss:(?P<loss>[0-9.]+)")
 LOG_FREQ = 10  # lerobot-train logs every LOG_FREQ steps
@@ -93,7 +101,7 @@ def train_command(
         f"--policy.backbone={backbone}",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
-        # 64x64 frames (4 vision tokens each, the paper uses 224x224: 49) keep 8+8 frames affordable on 2 cores.
+        # 64x64 frames (4 vision tokens each, the paper uses 224x224: 49) keep a step affordable on 2 cores.
         f"--policy.image_size={model_image_size}",
         *(f"--{name}={value}" for name, value in CPU_PRESET.items()),
         "--dataset.repo_id=local/cotinyvla_libero_demos",
@@ -192,7 +200,8 @@ def prepare_quickstart_data(
         recording = quickstart_recording(suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size)
         check_recording_matches(dataset, recording)
         print(f"[2/6] reusing the recording in {dataset}", flush=True)
-    print("[3/6] rule-teacher PLAN, a THINK per chunk and 20 paraphrases per instruction", flush=True)
+    paraphrases = f"{PARAPHRASES_PER_INSTRUCTION} paraphrases per instruction"
+    print(f"[3/6] rule-teacher PLAN, a THINK per chunk and {paraphrases}", flush=True)
     annotate(
         dataset,
         rule_labeller(every_chunk=True),
@@ -210,16 +219,20 @@ def quickstart(
     max_steps: int,
     train_steps: int,
     batch_size: int,
-    eval_max_steps: int,
-    suite: str = "libero_spatial",
+    eval_max_steps: int | None,
+    suite: str | None = None,
     noisy_repeats: int = 2,
     held_out_episodes: int = 0,
     model_image_size: int = 64,
 ) -> Path:
     """The main job; ``held_out_episodes`` more episodes per task evaluate init states the recording
     never used (init states ``episodes_per_task``, ``episodes_per_task + 1``, ...). ``task_ids`` None:
-    QUICKSTART_TASK_IDS."""
+    QUICKSTART_TASK_IDS; ``suite`` None: QUICKSTART_SUITE; ``eval_max_steps`` None: LeRobot's step budget
+    for the suite. In a suite of one scene (`envs.libero.ONE_SCENE_SUITES`) with more than one task, each
+    task is also evaluated from the next task's training init states (the last from the first's), told its
+    own instruction: the swapped table."""
     output = Path(output)
+    suite = suite or QUICKSTART_SUITE
     task_ids = list(QUICKSTART_TASK_IDS if task_ids is None else task_ids)
     backbone, dataset = prepare_quickstart_data(
         output, suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size
@@ -234,19 +247,24 @@ def quickstart(
     save_loss_curve(losses, curve)
     checkpoint = train_dir / "checkpoints" / "last" / "pretrained_model"
     print(f"[5/6] loss curve: {curve}\n      checkpoint: {checkpoint.resolve()}", flush=True)
+    swapped = suite in ONE_SCENE_SUITES and len(task_ids) > 1
     held_out = f" and {held_out_episodes} held-out" if held_out_episodes else ""
-    print(f"[6/6] closed loop on the training tasks and init states{held_out} ({eval_max_steps}-step cap)", flush=True)
-    result = evaluate_checkpoint(
+    also = ", then swapped: from the next task's, told its own instruction" if swapped else ""
+    print(f"[6/6] closed loop on the training tasks from their training{held_out} init states{also}", flush=True)
+    evaluation = partial(
+        evaluate_checkpoint,
         checkpoint,
-        output / "eval",
         suite=suite,
         task_ids=task_ids,
-        episodes_per_task=episodes_per_task + held_out_episodes,
         episode_length=eval_max_steps,
         image_size=model_image_size,
         trained_init_states=episodes_per_task,
         fast_render=FAST_RENDER,
     )
+    result = evaluation(output / "eval", episodes_per_task=episodes_per_task + held_out_episodes)
+    if swapped:
+        next_task = task_ids[1:] + task_ids[:1]
+        result += evaluation(output / "eval_swapped", episodes_per_task=episodes_per_task, init_states_from=next_task)
     report = write_closed_loop_report(result, output / "eval")
     print(result.success_tables())
     rates = "; ".join(f"{rate:.0%} on {name}" for name, rate in result.success_rates().items())

@@ -8,13 +8,18 @@ import argparse
 def add_quickstart_command(subcommands) -> None:
     parser = subcommands.add_parser("quickstart", help="the main job offline on CPU: backbone, demos, labels, train")
     parser.add_argument("--output", default="outputs/quickstart")
-    parser.add_argument("--suite", default="libero_spatial", choices=["libero_spatial", "libero_object"])
+    parser.add_argument(
+        "--suite",
+        choices=["libero_goal", "libero_spatial", "libero_object"],
+        help="the LIBERO suite (default: quickstart.QUICKSTART_SUITE); in libero_goal, whose tasks share one scene, "
+        "each task is also evaluated swapped: from another task's init states, told its own instruction",
+    )
     parser.add_argument(
         "--task-ids",
         type=int,
         nargs="+",
-        help="the suite's tasks to record and evaluate (default: quickstart.QUICKSTART_TASK_IDS, libero_spatial's "
-        "two chosen in docs/training.md)",
+        help="the suite's tasks to record and evaluate (default: quickstart.QUICKSTART_TASK_IDS, libero_goal's bowl "
+        "to the plate and to the stove)",
     )
     parser.add_argument("--episodes-per-task", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=250, help="environment steps per recorded episode")
@@ -23,8 +28,8 @@ def add_quickstart_command(subcommands) -> None:
     parser.add_argument(
         "--eval-max-steps",
         type=int,
-        default=280,
-        help="step cap of each closed-loop episode (LeRobot's budget for libero_spatial and libero_object)",
+        help="step cap of each closed-loop episode (default: LeRobot's budget for the suite, the TASK_SUITE_MAX_STEPS "
+        "of its `libero` env)",
     )
     parser.add_argument("--noisy-repeats", type=int, default=2, help="DART episodes per init state (see demos)")
     parser.add_argument(

@@ -10,6 +10,10 @@ task alike. Here:
   lerobot-eval passes seed + k;
 - an episode that fails ends at the step budget with `truncated` in the sub-env's own step, which
   writes the episode's record then;
+- with `init_states_from`, a task starts from another task's init states and scenes (its init state k and
+  the seed of its episode k): in a suite whose tasks share one scene (libero_goal), the instruction and
+  the goal predicate are then the only difference between two tasks' episodes, so the same starting
+  state told two things must do two things;
 - with `records_dir`, every finished episode appends a record (`eval/episode_records.py`) and, as
   `think_videos` selects, a video with the policy's PLAN and THINK under both views.
 
@@ -57,13 +61,18 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
         `max_parallel_tasks=1` (one policy serves the tasks' episodes one task at a time).
     think_videos: which recorded episodes get a reasoning video: "none", "all", "failures" or
         "first:N" (episodes 0..N-1 of every task).
-    fast_render: render without multisampling and reflections (`envs.libero.render_fast`), 2.6x faster
-        env steps on a CPU; for policies whose demonstrations were recorded so (`cotinyvla quickstart`).
+    fast_render: render without multisampling and reflections (`envs.libero.render_fast`), faster
+        env steps on a CPU (benchmarks/results/libero_render_cpu.md); for policies whose demonstrations were
+        recorded so (`cotinyvla quickstart`).
+    init_states_from: with `task_ids`, task ``task_ids[i]`` starts from the init states and scenes of task
+        ``init_states_from[i]`` of the same suite (its instruction and goal predicate stay its own). The
+        tasks must share one scene (the same init-state layout), as libero_goal's do.
     """
 
     records_dir: str | None = None
     think_videos: str = "first:1"
     fast_render: bool = False
+    init_states_from: list[int] | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -75,6 +84,14 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
                 f"max_parallel_tasks: records join one policy's chunks to one task's episodes at a time; "
                 f"expected 1 with records_dir, got {self.max_parallel_tasks}"
             )
+        if self.init_states_from is not None:
+            if self.task_ids is None or len(self.init_states_from) != len(self.task_ids):
+                raise InputError(
+                    f"init_states_from: expected one task per entry of task_ids ({self.task_ids}); "
+                    f"got {self.init_states_from}"
+                )
+            if len(set(self.task_ids)) != len(self.task_ids):
+                raise InputError(f"task_ids: each task once with init_states_from; got {self.task_ids}")
         # One evaluation's envs share one recorder; a second evaluation with this records_dir is refused.
         self.run_id = uuid.uuid4().hex
 
@@ -116,10 +133,13 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
             if self.records_dir is not None
             else None
         )
+        init_states_from = dict(zip(self.task_ids, self.init_states_from, strict=True)) if self.init_states_from else {}
         envs: dict[str, dict[int, gym.vector.SyncVectorEnv]] = {}
         for group, suite_name, group_kwargs in self.task_groups():
             envs[group] = {}
             for task_id in task_ids[suite_name]:
+                if task_id in init_states_from:
+                    self.suite_task_ids(suite_name, suites[suite_name].n_tasks, [init_states_from[task_id]])
                 make = partial(
                     self.make_sub_env,
                     suites[suite_name],
@@ -128,17 +148,20 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
                     n_envs=n_envs,
                     recorder=recorder,
                     group=group,
-                    group_kwargs=group_kwargs,
+                    group_kwargs={**group_kwargs, "init_state_task_id": init_states_from.get(task_id)},
                 )
                 envs[group][task_id] = gym.vector.SyncVectorEnv([partial(make, slot=slot) for slot in range(n_envs)])
         return envs
 
-    def suite_task_ids(self, suite_name: str, n_tasks: int) -> list[int]:
-        if self.task_ids is None:
+    def suite_task_ids(self, suite_name: str, n_tasks: int, requested: list[int] | None = None) -> list[int]:
+        """The tasks of a suite that ``requested`` (default `task_ids`; None: all) names, checked."""
+        requested = self.task_ids if requested is None else requested
+        if requested is None:
             return list(range(n_tasks))
-        task_ids = sorted(set(self.task_ids))
+        task_ids = sorted(set(requested))
         if not task_ids or not all(0 <= task_id < n_tasks for task_id in task_ids):
-            raise InputError(f"task_ids: {suite_name} has tasks 0-{n_tasks - 1}; got {self.task_ids}")
+            field = "task_ids" if requested is self.task_ids else "init_states_from"
+            raise InputError(f"{field}: {suite_name} has tasks 0-{n_tasks - 1}; got {requested}")
         return task_ids
 
     def sub_env_class(self) -> type[gym.Env]:
@@ -214,8 +237,28 @@ def protocol_env_class() -> type[gym.Env]:
     class ProtocolLiberoEnv(libero_task_env_class()):
         """Sub-env ``slot`` of a batch of ``n_envs``: its r-th episode is episode r * n_envs + slot."""
 
-        def __init__(self, *args, recorder: EpisodeRecorder | None = None, task_group: str | None = None, **kwargs):
+        def __init__(
+            self,
+            *args,
+            recorder: EpisodeRecorder | None = None,
+            task_group: str | None = None,
+            init_state_task_id: int | None = None,
+            **kwargs,
+        ):
             super().__init__(*args, **kwargs)
+            # The task whose init states and scenes this one starts from (`init_states_from`): its own by default.
+            self.init_state_task_id = self.task_id if init_state_task_id is None else init_state_task_id
+            if self.init_state_task_id != self.task_id and self._init_states is not None:
+                from lerobot.sim.integrations.libero import get_task_init_states
+
+                borrowed = get_task_init_states(kwargs["task_suite"], self.init_state_task_id)
+                if borrowed.shape[1:] != self._init_states.shape[1:]:
+                    raise InputError(
+                        f"init_states_from: task {self.init_state_task_id}'s init states hold "
+                        f"{borrowed.shape[1:]} numbers, task {self.task_id}'s scene {self._init_states.shape[1:]}; "
+                        "only tasks of one scene share init states"
+                    )
+                self._init_states = borrowed
             self.suite_name = kwargs["task_suite_name"]
             self.task_group = task_group or self.suite_name  # what lerobot-eval and the records file it under
             self.slot, self.n_envs = self.episode_index, self._reset_stride
@@ -238,7 +281,9 @@ def protocol_env_class() -> type[gym.Env]:
             self.init_state_id = self.episode
             # lerobot-eval passes seed + k for episode k.
             self.seed_used = (
-                None if seed is None else episode_seed(seed - self.episode, self.suite_name, self.task_id, self.episode)
+                None
+                if seed is None
+                else episode_seed(seed - self.episode, self.suite_name, self.init_state_task_id, self.episode)
             )
             raw_observation, info = self.reset_scene(self.seed_used)
             observation = envhub_observation(raw_observation)
@@ -287,6 +332,7 @@ def protocol_env_class() -> type[gym.Env]:
                 task=self.task_description,
                 episode=self.episode,
                 init_state=self.init_state,
+                init_state_task_id=self.init_state_task_id,
                 seed=self.seed_used,
                 success=success,
                 steps=self.steps,

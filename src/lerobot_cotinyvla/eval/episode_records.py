@@ -50,6 +50,7 @@ class EpisodeOutcome:
     success: bool
     steps: int
     perturbation: dict | None = None  # the robustness suite's axis, level and what they changed
+    init_state_task_id: int | None = None  # the task whose init state and scene it started from (None: its own)
 
 
 class EpisodeRecorder:

@@ -45,8 +45,8 @@ class CoTinyVLAConfig(PreTrainedConfig):
     Fields a user most likely changes:
         backbone: Hub id or local folder of a Qwen3.5 checkpoint (`cotinyvla tiny-backbone DIR` writes a
             tiny one for CPU runs and tests).
-        third_person_camera / wrist_camera: dataset or env keys of the two views; use `--rename_map` when
-            your dataset names them differently.
+        third_person_camera / wrist_camera: dataset or env keys of the two views (LeRobot takes
+            `--rename_map` only with a pretrained checkpoint).
         frame_stride: history frames are `frame_stride` control steps apart (env steps at env_fps
             Hz), in training and in evaluation alike; 1 (default) is the paper's eight consecutive
             control steps. A dataset row is taken to be one control step, whatever fps its
@@ -369,9 +369,9 @@ class CoTinyVLAConfig(PreTrainedConfig):
         if missing:
             raise InputError(
                 f"CoTinyVLA expects camera(s) {missing} (views={self.views!r}) but the input features have "
-                f"{sorted(image_keys) or 'no cameras'}. Rename them with --rename_map, e.g. "
-                f'--rename_map=\'{{"observation.images.agentview": "{self.third_person_camera}"}}\', or set '
-                "--policy.third_person_camera / --policy.wrist_camera."
+                f"{sorted(image_keys) or 'no cameras'}. Name yours with --policy.third_person_camera / "
+                "--policy.wrist_camera or, fine-tuning a checkpoint, map them onto its own with --rename_map, e.g. "
+                f'--rename_map=\'{{"observation.images.agentview": "{self.third_person_camera}"}}\'.'
             )
         self.resolve_feature_sizes()
 
