@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The run that met the closed-loop overfitting target of docs/training.md ("Eighty epochs: 2 of 4"):
+# The run that met the closed-loop overfitting target of docs/training.md ("Before the preset: 8 + 8 frames"):
 # the quickstart's four demos (libero_spatial tasks 0 and 1, init states 0 and 1) recorded at 64x64,
 # the tiny backbone trained at batch 8 with cosine decay for 3000 steps, resumed to 6000 (80 epochs),
 # then the quickstart's closed-loop evaluation of each checkpoint on the training init states.

@@ -254,4 +254,4 @@ def test_the_peer_data_file_holds_the_table_its_benchmark_wrote():
 
 
 def test_docs_training_md_is_a_short_page():
-    assert len(TRAINING.read_bytes()) < 15 * 1024
+    assert len(TRAINING.read_bytes()) < 15_000  # under 15 KB, whichever KB

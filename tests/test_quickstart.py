@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
 from lerobot_cotinyvla.data.paraphrase import PARAPHRASES_PER_INSTRUCTION
@@ -97,7 +98,7 @@ def test_quickstart_runs_end_to_end(tmp_path):
 
 @pytest.mark.slow
 def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path):
-    """docs/training.md's held-out run (22 minutes on 2 cores): two libero_object tasks, three
+    """A held-out run (benchmarks/results/training_runs_cpu.json): two libero_object tasks, three
     recorded init states each, evaluated on those and on one more per task; whatever the success, both
     rates are measured and reported apart."""
     output = tmp_path / "object"
@@ -113,7 +114,7 @@ def test_libero_object_policy_is_evaluated_on_init_states_it_never_saw(tmp_path)
         "1",
     ]
     options += ["--max-steps", "250", "--steps", "400", "--batch-size", "4", "--eval-max-steps", "250"]
-    options += ["--noisy-repeats", "0"]  # the run measured in docs/training.md
+    options += ["--noisy-repeats", "0"]  # the run measured in training_runs_cpu.json
     result = run_quickstart(output, *options, timeout=3600)
     report = (output / "eval" / "closed_loop.md").read_text()
     training, held_out = report.split("Episodes from held-out init states:")
@@ -131,21 +132,28 @@ def repeats_a_word_three_times(text: str) -> bool:
 
 
 @pytest.mark.slow
-def test_the_quickstart_with_its_defaults_solves_3_of_its_4_training_episodes(tmp_path):
-    """The main job's target (docs/training.md): at least 3 of the 4 training episodes, every PLAN and THINK
-    a well-formed span of the teacher's. A fresh clone's quickstart solved 4/4 in 16.4 minutes on 2 cores
-    (docs/training.md); slow because it is that run."""
+def test_the_quickstart_with_its_defaults_solves_3_of_4_in_each_table(tmp_path):
+    """The main job's target: at least 3 of the 4 episodes from the training init states and 3 of the 4 swapped
+    (each task from the other's init states, told its own instruction), every PLAN and THINK a well-formed span
+    of the teacher's and every PLAN the one of the instruction it was told; slow because it is that run
+    (benchmarks/results/newcomer_timings_cpu.md)."""
     output = tmp_path / "qs"
     run_quickstart(output, timeout=3600)
     info = json.loads((output / "eval" / "eval_info.json").read_text())
-    records = read_records(output / "eval" / "records")
-    teacher = CoTLabelIndex.from_dataset(output / "dataset")
-    teacher_plans = {tuple(parse_plan(teacher.labels(e, 0.0).plan)) for e in teacher.rows_by_episode}
-    assert {tuple(parse_plan(r["plan"])) for r in records} == teacher_plans  # one per task, every step present
-    for record in records:
-        plan = parse_plan(record["plan"])
-        for chunk in record["chunks"]:
-            parse_think(chunk["think"], len(plan))
-            assert not repeats_a_word_three_times(chunk["think"]), chunk["think"]
     assert info["overall"]["n_episodes"] == 4
-    assert sum(r["success"] for r in records) >= 3, [(r["task_id"], r["init_state"], r["steps"]) for r in records]
+    teacher = CoTLabelIndex.from_dataset(output / "dataset")
+    episodes = LeRobotDatasetMetadata("local/cotinyvla_libero_demos", root=output / "dataset").episodes
+    plans = {  # the teacher's PLAN of each instruction
+        tasks[0]: parse_plan(teacher.labels(episode, 0.0).plan)
+        for episode, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True)
+    }
+    assert len(set(map(tuple, plans.values()))) == len(QUICKSTART_TASK_IDS)
+    for table in ("eval", "eval_swapped"):
+        records = read_records(output / table / "records")
+        for record in records:
+            assert parse_plan(record["plan"]) == plans[record["task"]], record["task"]
+            for chunk in record["chunks"]:
+                parse_think(chunk["think"], len(plans[record["task"]]))
+                assert not repeats_a_word_three_times(chunk["think"]), chunk["think"]
+        outcomes = [(r["task_id"], r["init_state_task_id"], r["init_state"], r["steps"]) for r in records]
+        assert len(records) == 4 and sum(r["success"] for r in records) >= 3, (table, outcomes)

@@ -41,41 +41,40 @@ from lerobot_cotinyvla.errors import OutputExistsError
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
 
 # The CPU preset: what the quickstart's policy changes from the paper's defaults (which stay the defaults
-# for the real backbone), each chosen by measurement on 2 cores (docs/training.md, "The CPU preset").
+# for the real backbone). What each choice does, measured: docs/training.md, "The CPU preset".
 CPU_PRESET = {
     # A random tiny backbone learns from scratch: the paper's 2e-5 / 1e-4 are rates for fine-tuning a
-    # pretrained one and barely move it; 1e-3 / 3e-3 fit the THINK in a few hundred steps.
+    # pretrained one and barely move it.
     "policy.optimizer_lr_backbone": 1e-3,
     "policy.optimizer_lr_heads": 3e-3,
-    "policy.scheduler_decay": "cosine",  # a short run ends at a low rate: the fit is much tighter at its end
-    # 256-wide heads on the 64-wide backbone: 64-wide ones left the action L1 half again as high.
+    "policy.scheduler_decay": "cosine",  # a short run ends at a low rate, where the fit tightens
+    # Heads wider than the 64-wide backbone: the action chunk needs more capacity than its hidden state.
     "policy.proprio_hidden_dim": 256,
     "policy.action_head_hidden_dim": 256,
-    # The newest frame pair only (the paper's 1-frame ablation): a step costs 0.26 s against 0.50-0.66 s with
-    # 8 + 8 frames, and a sample decodes 2 frames instead of 16.
+    # The newest frame pair only (the paper's 1-frame ablation): a sample decodes 2 frames instead of 16 and a
+    # step attends over an eighth of the vision tokens.
     "policy.frames_per_view": 1,
     # LeRobot's own image augmentation (colour, sharpness, +-5% shifts, +-5 degree turns): without it the
-    # policy memorises the training frames pixel by pixel, and a frame 0.5 cm off the recorded path
-    # already turns its chunk into another phase's.
+    # policy memorises the training frames pixel by pixel, and a frame slightly off the recorded path
+    # turns its chunk into another phase's.
     "dataset.image_transforms.enable": "true",
-    # The scripted expert never turns the hand: its orientation is controller jitter (0.003-0.03 rad over the
-    # recording), and the closed loop drifts a few hundredths of a radian past it. Normalised by its own
-    # spread that drift was the policy's largest input, and turned its THINK from the reach to the carry
-    # with the fingers open. Divided by at least 0.05 and noised by 0.05 rad in training, it is no cue.
+    # The scripted expert never turns the hand: its orientation is controller jitter, and the closed loop
+    # drifts past it. Normalised by its own tiny spread that drift would be the policy's largest input and
+    # a false cue for the phase; divided by at least 0.05 and noised by 0.05 rad in training, it is none.
     "policy.state_std_floor": "[0,0,0,0.05,0.05,0.05,0,0]",
     "policy.state_noise_std": "[0.005,0.005,0.005,0.05,0.05,0.05,0.002,0.002]",
 }
 # The suite and tasks the quickstart records and evaluates by default: libero_goal's "put the bowl on the stove"
 # and "put the bowl on top of the cabinet", one object carried from one scene to two places, so that only the
-# instruction says where. The plate task (8), the third such, is left out: the expert itself fails it from some
-# of its init states (benchmarks/results/scripted_expert_cpu.md) and the policy stalled above the plate.
+# instruction says where. The plate task (8), the third such, is left out: its recording missed episodes and
+# its policy held the bowl above the plate (benchmarks/results/quickstart_libero_goal_cpu.md).
 QUICKSTART_SUITE = "libero_goal"
 QUICKSTART_TASK_IDS = (1, 4)
 # The demos' expert leaves its via points 3 cm early (`ExpertSettings.via_tolerance`), goes down onto the target at
 # no less than 0.3 of full speed (`place_min_speed`), and at the place height, anywhere within 3 cm of the place
-# point (`place_tolerance`), stands still for 4 steps before it opens (`place_hold_steps`). A policy trained on the
-# proportional creep stopped 2-3 mm above the state the expert opened in and never let go; one that stops 2 cm off
-# the place point (the plate's position is what 64x64 frames show least) was in a state the expert never left.
+# point (`place_tolerance`), stands still for 4 steps before it opens (`place_hold_steps`): a policy that copies a
+# proportional creep stops short of the state the expert opened in and never lets go, and one that stops a little
+# off the place point (what 64x64 frames show least) must still be in a state the expert opened in.
 QUICKSTART_EXPERT = ExpertSettings(via_tolerance=0.03, place_min_speed=0.3, place_tolerance=0.03, place_hold_steps=4)
 # Recorded and evaluated without multisampling and reflections (`envs.libero.render_fast`): a LIBERO step on a
 # CPU is dominated by them (benchmarks/results/libero_render_cpu.md).
@@ -120,8 +119,8 @@ def run_training(command: list[str], log_path: Path) -> list[tuple[int, float]]:
     """Run lerobot-train, echo its output, keep it in ``log_path``; returns the logged (step, loss).
 
     One compute thread unless the caller's environment sets one: the data-loading worker decodes the
-    next batch on the other core, where two threads made the step and the worker fight over two cores
-    (0.87 s a step at batch 8 on 2 cores against 0.50-0.66 s).
+    next batch on the other core, and two compute threads would make the step and the worker fight over
+    two cores.
     """
     losses = []
     env = {"OMP_NUM_THREADS": "1", **os.environ}
