@@ -1,7 +1,8 @@
 """LeRobot's ACT beside CoTinyVLA's CPU preset on one recording, through the same closed-loop protocol.
 
-Both policies train with `lerobot-train` on the quickstart's recording (libero_spatial tasks 0 and 2, init
-states 0 and 1, two DART repeats each, 64x64 cameras) and every saved checkpoint runs LeRobot's
+Both policies train with `lerobot-train` on a quickstart recording (libero_spatial tasks 0 and 2, the
+quickstart's default when `benchmarks/results/closed_loop_peer_cpu.md` was measured; init states 0 and 1, two
+DART repeats each, 64x64 cameras) and every saved checkpoint runs LeRobot's
 `eval_policy_all` on `--env.type=cotinyvla_libero` (`closed_loop_evaluation.evaluate_checkpoint`, what
 `lerobot-eval` runs) from init states 0-1 (trained on) and 2-3 (never recorded), with the quickstart's
 step cap (LeRobot's) and fast renderer. CoTinyVLA trains as the quickstart does (`quickstart.train_command`); ACT
@@ -13,8 +14,8 @@ time is that of the training process until the checkpoint folder was written, st
         [--cotinyvla-steps 1800 3600] [--act-steps 750 1500]
     # a dry run: --cotinyvla-steps 2 4 --act-steps 2 4 --eval-max-steps 9
 
-``--quickstart`` reuses a default quickstart output's `dataset/` and `backbone/` (its recording checked to be
-the default one); without it the quickstart's first three steps make both in OUT.
+``--quickstart`` reuses the `dataset/` and `backbone/` of `cotinyvla quickstart --suite libero_spatial --task-ids 0 2`
+(its recording checked to be that one); without it the quickstart's first three steps make both in OUT.
 Writes ``OUT/closed_loop_peer_cpu.md`` (copy it to benchmarks/results/) and one folder per run.
 """
 
@@ -30,17 +31,18 @@ from pathlib import Path
 from lerobot_cotinyvla.closed_loop_evaluation import evaluate_checkpoint
 from lerobot_cotinyvla.data.demos import check_recording_matches
 from lerobot_cotinyvla.quickstart import (
-    QUICKSTART_TASK_IDS,
     prepare_quickstart_data,
     quickstart_recording,
     run_training,
     train_command,
 )
 
-# The quickstart's defaults (`cotinyvla quickstart --help`) and two held-out init states per task.
+# The quickstart's defaults (`cotinyvla quickstart --help`) on the tasks of the measured run, and two held-out init
+# states per task.
+SUITE, TASK_IDS = "libero_spatial", [0, 2]
 EPISODES_TRAINED, EPISODES_HELD_OUT, RECORDED_STEPS, NOISY_REPEATS = 2, 2, 250, 2
 IMAGE_SIZE, BATCH_SIZE = 64, 8
-RECORDING = ("libero_spatial", list(QUICKSTART_TASK_IDS), EPISODES_TRAINED, RECORDED_STEPS, NOISY_REPEATS, IMAGE_SIZE)
+RECORDING = (SUITE, TASK_IDS, EPISODES_TRAINED, RECORDED_STEPS, NOISY_REPEATS, IMAGE_SIZE)
 
 
 def act_command(dataset: Path, output: Path, steps: list[int]) -> list[str]:
@@ -75,8 +77,8 @@ def evaluate_run(name: str, output: Path, started: float, steps: list[int], out:
         result = evaluate_checkpoint(
             checkpoint,
             out / f"eval_{output.name.removeprefix('train_')}_{step}",
-            suite="libero_spatial",
-            task_ids=list(QUICKSTART_TASK_IDS),
+            suite=SUITE,
+            task_ids=TASK_IDS,
             episodes_per_task=EPISODES_TRAINED + EPISODES_HELD_OUT,
             episode_length=cap,
             image_size=IMAGE_SIZE,

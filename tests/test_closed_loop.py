@@ -40,7 +40,13 @@ from lerobot_cotinyvla.data.demos import record_demos
 from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
 from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
-from lerobot_cotinyvla.quickstart import QUICKSTART_EXPERT, run_training, train_command
+from lerobot_cotinyvla.quickstart import (
+    QUICKSTART_EXPERT,
+    QUICKSTART_SUITE,
+    QUICKSTART_TASK_IDS,
+    run_training,
+    train_command,
+)
 from tests.support.cli_runs import run_lerobot_eval
 
 pytestmark = pytest.mark.skipif(
@@ -87,13 +93,17 @@ def first_frames_seen_in_lerobot_eval(dataset: Path, suite: str, task_id: int) -
     return {key: seen[key][0] for key in cameras}, {key: recorded[key] for key in cameras}
 
 
-def train_on_demonstrations(suite: str, task_ids: tuple[int, ...], steps: int, backbone: Path, tmp_path: Path) -> Path:
-    """Record each task's demonstrations from its init state 0, check lerobot-eval's first frames against the
-    recording's, label, train; returns the checkpoint after checking its chunks execute in order."""
+def train_on_demonstrations(
+    suite: str, task_ids: tuple[int, ...], init_states: int, steps: int, backbone: Path, tmp_path: Path
+) -> Path:
+    """Record each task's demonstrations from its first ``init_states`` init states, check lerobot-eval's first
+    frames against the recording's, label, train; returns the checkpoint after checking its chunks execute in
+    order."""
     dataset = tmp_path / "dataset"
     demos = record_demos(
         dataset,
         [(suite, task_id) for task_id in task_ids],
+        episodes_per_task=init_states,
         max_steps=250,
         image_size=IMAGE_SIZE,
         noisy_repeats=2,
@@ -143,7 +153,7 @@ def evaluate(checkpoint: Path, suite: str, out: Path, *env_flags: str) -> list[d
 
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
     """libero_spatial task 0 after 2000 training steps, within LeRobot's 280-step budget for the suite."""
-    checkpoint = train_on_demonstrations("libero_spatial", (0,), 2000, tiny_backbone, tmp_path)
+    checkpoint = train_on_demonstrations("libero_spatial", (0,), 1, 2000, tiny_backbone, tmp_path)
     (record,) = evaluate(
         checkpoint, "libero_spatial", tmp_path / "eval", "--env.task_ids=[0]", "--env.episode_length=280"
     )
@@ -153,15 +163,17 @@ def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(t
 
 @pytest.mark.slow
 def test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_says(tiny_backbone, tmp_path):
-    """libero_goal's bowl to the top of the cabinet (4) and to the stove (1), both from the stove task's init
-    state 0, within LeRobot's budget for the suite."""
-    tasks, start = (4, 1), 1
-    checkpoint = train_on_demonstrations("libero_goal", tasks, 4000, tiny_backbone, tmp_path)
+    """The quickstart's tasks and training (libero_goal's bowl to the stove and to the top of the cabinet, two
+    init states each, 3600 steps), both evaluated from the first task's init state 0, within LeRobot's budget
+    for the suite."""
+    tasks, start = QUICKSTART_TASK_IDS, QUICKSTART_TASK_IDS[0]
+    checkpoint = train_on_demonstrations(QUICKSTART_SUITE, tasks, 2, 3600, tiny_backbone, tmp_path)
+    task_ids = ",".join(map(str, tasks))
     records = evaluate(
         checkpoint,
-        "libero_goal",
+        QUICKSTART_SUITE,
         tmp_path / "eval",
-        "--env.task_ids=[4,1]",
+        f"--env.task_ids=[{task_ids}]",
         f"--env.init_states_from=[{start},{start}]",
     )
     assert sorted(r["task_id"] for r in records) == sorted(tasks)

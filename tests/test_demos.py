@@ -150,17 +150,25 @@ def test_the_quickstart_refuses_a_recording_made_for_other_tasks_before_it_train
     from lerobot_cotinyvla import quickstart
     from lerobot_cotinyvla.errors import InputError
 
-    recorded = [("libero_spatial", task_id) for task_id in quickstart.QUICKSTART_TASK_IDS]
+    suite, (first, *_) = quickstart.QUICKSTART_SUITE, quickstart.QUICKSTART_TASK_IDS
+    recorded = [(suite, task_id) for task_id in quickstart.QUICKSTART_TASK_IDS]
+    other = next(task_id for task_id in range(10) if task_id not in quickstart.QUICKSTART_TASK_IDS)
     arguments = recording_arguments(
         recorded, 2, 250, 64, DEFAULT_SEED, False, 2, 0.2, expert=quickstart.QUICKSTART_EXPERT, fast_render=True
     )
     (tmp_path / "dataset" / "meta").mkdir(parents=True)
     (tmp_path / "dataset" / "meta" / "cotinyvla_recording.json").write_text(json.dumps(arguments))
     with pytest.raises(
-        InputError, match=r"tasks: recorded \[\['libero_spatial', 0\], .*asked \[\['libero_spatial', 1\]\]"
+        InputError, match=rf"tasks: recorded \[\['{suite}', {first}\], .*asked \[\['{suite}', {other}\]\]"
     ):
         quickstart.quickstart(
-            tmp_path, task_ids=[1], episodes_per_task=2, max_steps=250, train_steps=10, batch_size=8, eval_max_steps=9
+            tmp_path,
+            task_ids=[other],
+            episodes_per_task=2,
+            max_steps=250,
+            train_steps=10,
+            batch_size=8,
+            eval_max_steps=9,
         )
     assert not (tmp_path / "train").exists()
 
