@@ -16,11 +16,13 @@ training and evaluation. Three breaks each fail the one-task test:
 - Un-normalisation. Without the saved postprocessor's unnormaliser the episode runs to the cap.
 
 The two-task test adds the instruction: two libero_goal tasks that carry the bowl from one scene to two
-places, both started from the same state (the second task's init state 0 and scene,
+places, both started from the same state (the first task's init state 0 and scene,
 `--env.init_states_from`), each told its own instruction and judged by its own goal predicate. From one
 start a policy that ignores its words acts the same under both instructions (its generation is greedy), so
-it cannot solve both. It is slow, not yet in the default run: at 3000 and at 4000 training steps it left the
-stove task's own episode unsolved (benchmarks/results/quickstart_libero_goal_cpu.md).
+it cannot solve both. In the quickstart's setting it passed, and with the instruction removed from the model's
+input it failed: the stove task carried the bowl to the cabinet. With one init state per task it left the stove
+task's own episode unsolved (benchmarks/results/quickstart_libero_goal_cpu.md). It is slow, out of the default
+run, until it has passed on more than one machine.
 """
 
 import json
