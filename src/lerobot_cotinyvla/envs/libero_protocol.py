@@ -138,8 +138,6 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
         for group, suite_name, group_kwargs in self.task_groups():
             envs[group] = {}
             for task_id in task_ids[suite_name]:
-                if task_id in init_states_from:
-                    self.suite_task_ids(suite_name, suites[suite_name].n_tasks, [init_states_from[task_id]])
                 make = partial(
                     self.make_sub_env,
                     suites[suite_name],
@@ -153,16 +151,14 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
                 envs[group][task_id] = gym.vector.SyncVectorEnv([partial(make, slot=slot) for slot in range(n_envs)])
         return envs
 
-    def suite_task_ids(self, suite_name: str, n_tasks: int, requested: list[int] | None = None) -> list[int]:
-        """The tasks of a suite that ``requested`` (default `task_ids`; None: all) names, checked."""
-        requested = self.task_ids if requested is None else requested
-        if requested is None:
+    def suite_task_ids(self, suite_name: str, n_tasks: int) -> list[int]:
+        """The suite's tasks `task_ids` names (None: all); the ids in `task_ids` and `init_states_from` checked."""
+        if self.task_ids is None:
             return list(range(n_tasks))
-        task_ids = sorted(set(requested))
-        if not task_ids or not all(0 <= task_id < n_tasks for task_id in task_ids):
-            field = "task_ids" if requested is self.task_ids else "init_states_from"
-            raise InputError(f"{field}: {suite_name} has tasks 0-{n_tasks - 1}; got {requested}")
-        return task_ids
+        for field, requested in (("task_ids", self.task_ids), ("init_states_from", self.init_states_from)):
+            if requested is not None and not (requested and all(0 <= task_id < n_tasks for task_id in requested)):
+                raise InputError(f"{field}: {suite_name} has tasks 0-{n_tasks - 1}; got {requested}")
+        return sorted(set(self.task_ids))
 
     def sub_env_class(self) -> type[gym.Env]:
         return protocol_env_class()
