@@ -1,28 +1,27 @@
-"""Closed-loop tests that can fail: a policy trained by `lerobot-train` must do its task in `lerobot-eval`.
+"""Closed-loop tests that can fail: a policy trained by `lerobot-train` must do what it is told in `lerobot-eval`.
 
-The smallest honest settings: the scripted expert's demonstrations from init state 0 with two DART repeats
-(recorded and evaluated with the fast renderer), the quickstart's expert, CPU preset and labels, then
-`lerobot-eval` on the paper's protocol config. A policy that replays nothing but what it observes solves
-its episodes only if observations, image orientation, chunk order and un-normalisation agree between
-training and evaluation. Three breaks each fail the one-task test:
+The default-run test takes the quickstart's setting: libero_goal's bowl to the stove and to the top of the
+cabinet (one scene, one object, two places), the scripted expert's demonstrations from two init states per
+task with two DART repeats (recorded and evaluated with the fast renderer), the quickstart's expert, CPU
+preset and labels, then `lerobot-eval` on the paper's protocol config. Both tasks start from the same state
+(the first task's init state 0 and scene, `--env.init_states_from`), each told its own instruction and judged
+by its own goal predicate. From one start a policy that ignores its words acts the same under both
+instructions (its generation is greedy), so it cannot solve both. A policy that replays nothing but what it
+observes solves them only if observations, image orientation, chunk order and un-normalisation agree between
+training and evaluation too. Four breaks each fail it (docs/closed_loop_test.md):
 
+- The instruction. With it removed from the model's input (every task's episode prefix "Instruction: do the
+  task", in training and evaluation) the stove task carried the bowl to the cabinet.
 - Image orientation. lerobot-eval's first frames from the recorded init state (LeRobot's env factory, its
   LIBERO observation and observation conversion, the env processor) must match the recording's first
   frames, upright; with LeRobot's 180-degree turn undone they are far apart. The closed loop alone need not
-  catch that break: from its one init state the policy solves the episode from the proprio, frames turned.
+  catch that break: from an init state it was trained on a policy can solve the episode from the proprio.
 - Chunk order. The saved policy, fed the clean demonstration's observations step by step through
   `select_action` as lerobot-eval does, must execute each chunk closer to the recorded actions in its order
   than reversed. 8-step chunks are smooth enough that a reversed checkpoint can still solve its episode.
-- Un-normalisation. Without the saved postprocessor's unnormaliser the episode runs to the cap.
+- Un-normalisation. Without the saved postprocessor's unnormaliser both episodes run to the cap.
 
-The two-task test adds the instruction: two libero_goal tasks that carry the bowl from one scene to two
-places, both started from the same state (the first task's init state 0 and scene,
-`--env.init_states_from`), each told its own instruction and judged by its own goal predicate. From one
-start a policy that ignores its words acts the same under both instructions (its generation is greedy), so
-it cannot solve both. In the quickstart's setting it passed, and with the instruction removed from the model's
-input it failed: the stove task carried the bowl to the cabinet. With one init state per task it left the stove
-task's own episode unsolved (benchmarks/results/quickstart_libero_goal_cpu.md). It is slow, out of the default
-run, until it has passed on more than one machine.
+The one-task test (libero_spatial task 0 from one demonstration) is slow: the two-task test covers what it did.
 """
 
 import json
@@ -153,6 +152,7 @@ def evaluate(checkpoint: Path, suite: str, out: Path, *env_flags: str) -> list[d
     return [json.loads(line) for line in (out / "records" / "episodes.jsonl").open()]
 
 
+@pytest.mark.slow
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
     """libero_spatial task 0 after 2000 training steps, within LeRobot's 280-step budget for the suite."""
     checkpoint = train_on_demonstrations("libero_spatial", (0,), 1, 2000, tiny_backbone, tmp_path)
@@ -163,7 +163,6 @@ def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(t
     assert record["success"], f"not solved in {record['steps']} steps: {record['chunks'][-1]['think']}"
 
 
-@pytest.mark.slow
 def test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_says(tiny_backbone, tmp_path):
     """The quickstart's tasks and training (libero_goal's bowl to the stove and to the top of the cabinet, two
     init states each, 3600 steps), both evaluated from the first task's init state 0, within LeRobot's budget

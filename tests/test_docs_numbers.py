@@ -240,12 +240,13 @@ def test_a_figure_needs_a_linked_results_file_with_its_number_command_and_machin
         assert [p for p in problems if p.startswith(problem)], problems
 
 
-def test_the_tables_of_docs_training_md_are_drawn_from_their_data_files():
-    text = TRAINING.read_text()
+@pytest.mark.parametrize("page", [TRAINING, TRAINING.with_name("closed_loop_test.md")], ids=lambda page: page.name)
+def test_the_tables_of_the_training_pages_are_drawn_from_their_data_files(page):
+    text = page.read_text()
     lines = text.split("\n")
     starts = [i for i, line in enumerate(lines) if TABLE_LINE.match(line) and not TABLE_LINE.match(lines[i - 1])]
     assert starts and [i for i in starts if not MARKER.fullmatch(lines[i - 1])] == [], "a table with no data file"
-    assert redraw(text, TRAINING.parent) == text
+    assert redraw(text, page.parent) == text
 
 
 def test_the_peer_data_file_holds_the_table_its_benchmark_wrote():

@@ -176,6 +176,31 @@ def test_swapped_init_states_start_a_task_in_the_other_tasks_scene_told_its_own_
     assert not np.array_equal(own[8][0][0][THIRD_PERSON_KEY], own[1][0][0][THIRD_PERSON_KEY])
 
 
+def test_a_run_from_first_episode_k_starts_as_episode_k_of_a_run_from_0():
+    """`first_episode=3`: the run's episodes 0 and 1 are the protocol's 3 and 4, pixel for pixel (init state and
+    seed, here swapped as well), and their records say so."""
+    fields = {"task": "libero_goal", "task_ids": [8], "init_states_from": [1]}
+    from_zero = first_observations(protocol_config(2, **fields), episodes=5)[8]
+    later = protocol_config(2, first_episode=3, **fields)
+    from_three = first_observations(later, episodes=2)[8]
+    for k, (observation, _) in enumerate(from_three):
+        for key, value in observation.items():
+            np.testing.assert_array_equal(value, from_zero[3 + k][0][key], err_msg=f"episode {k}, {key}")
+    assert not np.array_equal(from_three[0][0][THIRD_PERSON_KEY], from_zero[0][0][THIRD_PERSON_KEY])
+    (sub_env,) = later.vector_envs(n_envs=1)["libero_goal"][8].envs
+    try:
+        sub_env.reset(seed=7)
+        outcome = sub_env.outcome(success=False)
+    finally:
+        sub_env.close()
+    assert (outcome.episode, outcome.init_state, outcome.seed) == (3, 3, episode_seed(7, "libero_goal", 1, 3))
+
+
+def test_first_episode_refuses_a_negative_index():
+    with pytest.raises(InputError, match="^first_episode: expected an episode index of 0 or more, got -1"):
+        CoTinyVLALiberoEnv(task="libero_goal", first_episode=-1)
+
+
 @pytest.mark.parametrize(
     ("fields", "field"),
     [

@@ -10,10 +10,12 @@ from init state k, and every episode leaves a record (PLAN, THINKs, measured gri
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from lerobot.configs import PreTrainedConfig
@@ -90,11 +92,14 @@ def evaluate_checkpoint(
     seed: int = PROTOCOL_SEED,
     fast_render: bool = False,
     init_states_from: list[int] | None = None,
+    first_episode: int = 0,
+    policy_overrides: dict[str, Any] | None = None,
 ) -> ClosedLoopResult:
-    """``episodes_per_task`` episodes of each task from init states 0, 1, ...; the first
-    ``trained_init_states`` of them are the ones the checkpoint was trained on (``fast_render``,
-    ``init_states_from``: see `CoTinyVLALiberoEnv`). Writes ``out``'s
-    ``eval_info.json`` (as lerobot-eval does) and its records folder."""
+    """``episodes_per_task`` episodes of each task from init states ``first_episode``, ``first_episode + 1``, ...;
+    init states below ``trained_init_states`` are the ones the checkpoint was trained on (``fast_render``,
+    ``init_states_from``, ``first_episode``: see `CoTinyVLALiberoEnv`). ``policy_overrides`` set fields of the
+    saved policy config, as lerobot-eval's ``--policy.FIELD=VALUE`` do (a test-time intervention). Writes
+    ``out``'s ``eval_info.json`` (as lerobot-eval does) and its records folder."""
     prepare_libero()
     out.mkdir(parents=True, exist_ok=True)
     env_config = CoTinyVLALiberoEnv(
@@ -107,8 +112,11 @@ def evaluate_checkpoint(
         think_videos="first:1",
         fast_render=fast_render,
         init_states_from=init_states_from,
+        first_episode=first_episode,
     )
     policy_config = PreTrainedConfig.from_pretrained(checkpoint)
+    if policy_overrides:  # a new config, so that its __post_init__ checks the values
+        policy_config = dataclasses.replace(policy_config, **policy_overrides)
     policy_config.pretrained_path = Path(checkpoint)
     policy_config.device = "cpu" if not torch.cuda.is_available() else policy_config.device
     envs = make_env(env_config, n_envs=1)

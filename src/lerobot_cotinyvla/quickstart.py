@@ -156,7 +156,9 @@ def save_loss_curve(losses: list[tuple[int, float]], path: Path) -> None:
     plt.close(figure)
 
 
-def quickstart_recording(suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size) -> dict:
+def quickstart_recording(
+    suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size, expert=QUICKSTART_EXPERT
+) -> dict:
     """The `recording_arguments` of the quickstart's recording with these settings (what a reused one must match)."""
     return recording_arguments(
         [(suite, task_id) for task_id in task_ids],
@@ -167,13 +169,20 @@ def quickstart_recording(suite, task_ids, episodes_per_task, max_steps, noisy_re
         False,
         noisy_repeats,
         DEFAULT_ACTION_NOISE,
-        expert=QUICKSTART_EXPERT,
+        expert=expert,
         fast_render=FAST_RENDER,
     )
 
 
 def prepare_quickstart_data(
-    output: Path, suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size
+    output: Path,
+    suite,
+    task_ids,
+    episodes_per_task,
+    max_steps,
+    noisy_repeats,
+    model_image_size,
+    expert: ExpertSettings = QUICKSTART_EXPERT,
 ) -> tuple[Path, Path]:
     """The quickstart's first three steps in ``output``: the tiny backbone, the expert's recording (reused
     if ``output/dataset`` was recorded with the same arguments) and its rule-teacher labels; returns
@@ -191,12 +200,14 @@ def prepare_quickstart_data(
             max_steps=max_steps,
             image_size=model_image_size,  # the model's frame size: no resize, a quarter of the pixels to decode
             noisy_repeats=noisy_repeats,
-            expert=QUICKSTART_EXPERT,
+            expert=expert,
             fast_render=FAST_RENDER,
         )
         print(success_table(results))
     else:  # held-out init states are split by these arguments
-        recording = quickstart_recording(suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size)
+        recording = quickstart_recording(
+            suite, task_ids, episodes_per_task, max_steps, noisy_repeats, model_image_size, expert
+        )
         check_recording_matches(dataset, recording)
         print(f"[2/6] reusing the recording in {dataset}", flush=True)
     paraphrases = f"{PARAPHRASES_PER_INSTRUCTION} paraphrases per instruction"

@@ -14,6 +14,8 @@ task alike. Here:
   the seed of its episode k): in a suite whose tasks share one scene (libero_goal), the instruction and
   the goal predicate are then the only difference between two tasks' episodes, so the same starting
   state told two things must do two things;
+- with `first_episode`, a run's episode k is the protocol's episode `first_episode` + k (its init state and
+  seed): a 50-trial run can be split across machines, or started past the init states a recording used;
 - with `records_dir`, every finished episode appends a record (`eval/episode_records.py`) and, as
   `think_videos` selects, a video with the policy's PLAN and THINK under both views.
 
@@ -67,12 +69,16 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
     init_states_from: with `task_ids`, task ``task_ids[i]`` starts from the init states and scenes of task
         ``init_states_from[i]`` of the same suite (its instruction and goal predicate stay its own). The
         tasks must share one scene (the same init-state layout), as libero_goal's do.
+    first_episode: the run's episode k of each task is the protocol's episode ``first_episode + k``: the same
+        init state and seed as in a run from episode 0, so the parts of a split run together are that run,
+        and an evaluation can start at the first init state a recording never used.
     """
 
     records_dir: str | None = None
     think_videos: str = "first:1"
     fast_render: bool = False
     init_states_from: list[int] | None = None
+    first_episode: int = 0
 
     def __post_init__(self):
         super().__post_init__()
@@ -84,6 +90,8 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
                 f"max_parallel_tasks: records join one policy's chunks to one task's episodes at a time; "
                 f"expected 1 with records_dir, got {self.max_parallel_tasks}"
             )
+        if self.first_episode < 0:
+            raise InputError(f"first_episode: expected an episode index of 0 or more, got {self.first_episode}")
         if self.init_states_from is not None:
             if self.task_ids is None or len(self.init_states_from) != len(self.task_ids):
                 raise InputError(
@@ -183,6 +191,7 @@ class CoTinyVLALiberoEnv(LiberoEnvConfig):
             recorder=recorder,
             task_group=group,
             fast_render=self.fast_render,
+            first_episode=self.first_episode,
             **group_kwargs,
             **kwargs,
         )
@@ -239,6 +248,7 @@ def protocol_env_class() -> type[gym.Env]:
             recorder: EpisodeRecorder | None = None,
             task_group: str | None = None,
             init_state_task_id: int | None = None,
+            first_episode: int = 0,
             **kwargs,
         ):
             super().__init__(*args, **kwargs)
@@ -258,6 +268,7 @@ def protocol_env_class() -> type[gym.Env]:
             self.suite_name = kwargs["task_suite_name"]
             self.task_group = task_group or self.suite_name  # what lerobot-eval and the records file it under
             self.slot, self.n_envs = self.episode_index, self._reset_stride
+            self.first_episode = first_episode
             spaces = {"pixels": self.observation_space["pixels"]}  # the views' shapes, whichever way up
             if "robot_state" in self.observation_space.spaces:
                 spaces["agent_pos"] = gym.spaces.Box(-np.inf, np.inf, (8,), np.float32)
@@ -272,14 +283,15 @@ def protocol_env_class() -> type[gym.Env]:
             self.frames: list[list[np.ndarray]] | None = None
 
         def reset(self, seed=None, options=None, **kwargs):
-            self.episode = self.rollouts * self.n_envs + self.slot
+            run_episode = self.rollouts * self.n_envs + self.slot
+            self.episode = self.first_episode + run_episode
             self.rollouts += 1
             self.init_state_id = self.episode
-            # lerobot-eval passes seed + k for episode k.
+            # lerobot-eval passes seed + k for its episode k.
             self.seed_used = (
                 None
                 if seed is None
-                else episode_seed(seed - self.episode, self.suite_name, self.init_state_task_id, self.episode)
+                else episode_seed(seed - run_episode, self.suite_name, self.init_state_task_id, self.episode)
             )
             raw_observation, info = self.reset_scene(self.seed_used)
             observation = envhub_observation(raw_observation)
