@@ -105,8 +105,8 @@ def conditions_for(policy: str, checkpoint: Path) -> list[str]:
     return [c for c in CONDITIONS if c not in NEEDS_A_PLAN or config.get("use_plan", True)]
 
 
-def sibling_plans(dataset: Path) -> dict[int, str]:
-    """Per task, the recording's PLAN of the next task: the contradictory PLAN `given_plan` holds."""
+def task_plans(dataset: Path) -> dict[int, str]:
+    """Per task, the recording's PLAN of its instruction (what `given_plan` gives the previous task)."""
     labels = CoTLabelIndex.from_dataset(dataset)
     episodes = LeRobotDatasetMetadata("local/cotinyvla_libero_demos", root=dataset).episodes
     plan_of = {
@@ -114,7 +114,7 @@ def sibling_plans(dataset: Path) -> dict[int, str]:
         for index, tasks in zip(episodes["episode_index"], episodes["tasks"], strict=True)
     }
     instructions = suite_instructions(SUITE)
-    return {task: plan_of[instructions[NEXT_TASK[task]]] for task in TASKS}
+    return {task: plan_of[instructions[task]] for task in TASKS}
 
 
 def evaluate(checkpoint: Path, out: Path, condition: str, plans: dict[int, str], cap: int | None, held_out: int):
@@ -134,7 +134,7 @@ def evaluate(checkpoint: Path, out: Path, condition: str, plans: dict[int, str],
                 checkpoint,
                 out / f"task_{task}",
                 task_ids=[task],
-                policy_overrides={"test_time_intervention": "given_plan", "intervention_text": plans[task]},
+                policy_overrides={"test_time_intervention": "given_plan", "intervention_text": plans[NEXT_TASK[task]]},
                 **run,
             )
             for task in TASKS
@@ -176,70 +176,87 @@ def paired(reference: list[dict], other: list[dict]) -> str:
     return f"{b}/{c}, p={mcnemar_exact(b, c):.2g}"
 
 
+def run_label(row: dict) -> str:
+    return f"{POLICIES[row['policy']][0]}, {row['training']['steps']} steps"
+
+
+def instructed_plans(row: dict) -> str:
+    """Episodes of own and swapped whose PLAN is the recording's PLAN of the instruction they were told."""
+    episodes = row["conditions"]["own"] + row["conditions"]["swapped"]
+    if "task_plans" not in row or all(e["plan"] is None for e in episodes):  # no PLAN: ACT, CoT off
+        return ""
+    return f"{sum(e['plan'] == row['task_plans'][str(e['task_id'])] for e in episodes)}/{len(episodes)}"
+
+
 def draw_table(rows: list[dict]) -> str:
-    newest = {row["policy"]: row for row in rows}
-    order = [p for p in POLICIES if p in newest]
-    header = ["policy", "training; evaluated from", *CONDITIONS]
+    rows = sorted(rows, key=lambda row: (list(POLICIES).index(row["policy"]), row["training"]["steps"], row["date"]))
+    header = ["policy, training steps", "training min; evaluated from", *CONDITIONS, "PLAN of the instruction told"]
     lines = [
         "# The instruction decides: four policies from one libero_goal recording (2-core CPU)",
         "",
         "`benchmarks/language_benchmark.py` (its docstring says what each policy and condition is). libero_goal's",
         "bowl to the plate (8), the stove (1) and the top of the cabinet (4); trained on init states 0-3 (36 expert",
         "episodes), evaluated from the init states each row names (`first_episode` on: never in the recording), with",
-        "LeRobot's step budget for the suite. Each cell: solved/episodes (Wilson 95% interval). A row per policy, its",
-        "newest run; `language_benchmark_cpu.json` holds every run and episode.",
+        "LeRobot's step budget for the suite. Each cell: solved/episodes (Wilson 95% interval); the last column counts",
+        "the episodes of own and swapped whose PLAN is the recording's PLAN of the instruction the episode was told.",
+        "A row per run; `language_benchmark_cpu.json` holds every episode.",
         "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
     ]
-    for policy in order:
-        row = newest[policy]
+    for row in rows:
         cells = [rate(row["conditions"][c]) if c in row["conditions"] else "not run" for c in CONDITIONS]
         first, last = row["held_out_init_states"]
-        training = f"{row['training']['steps']} steps, {row['training']['minutes']} min; init states {first}-{last}"
-        lines.append(f"| {POLICIES[policy][0]} | {training} | " + " | ".join(cells) + " |")
-    lines.append("| paper, CoTinyVLA (%) | | " + " | ".join(paper_cell("cotinyvla", c) for c in CONDITIONS) + " |")
-    for policy in ("cot_off", "paraphrases_off"):
-        lines.append(
-            f"| paper, {POLICIES[policy][0]} (%) | | " + " | ".join(paper_cell(policy, c) for c in CONDITIONS) + " |"
-        )
+        training = f"{row['training']['minutes']}; init states {first}-{last}"
+        lines.append(f"| {run_label(row)} | {training} | " + " | ".join([*cells, instructed_plans(row)]) + " |")
+    for policy in ("cotinyvla", "cot_off", "paraphrases_off"):
+        paper = [paper_cell(policy, c) for c in CONDITIONS]
+        lines.append(f"| paper, {POLICIES[policy][0]} (%) | | " + " | ".join([*paper, ""]) + " |")
     lines += [
         "",
-        "Paired tests (exact McNemar; b/c: episodes the reference solved and the other failed / the reverse):",
+        "Paired tests (exact McNemar; b/c: episodes the reference solved and the other failed / the reverse), each",
+        "intervention against the same run's `own`, on the same episodes:",
         "",
+        "| run | " + " | ".join(CONDITIONS[2:]) + " |",
+        "|---|" + "---|" * len(CONDITIONS[2:]),
     ]
-    lines += ["| policy | against | " + " | ".join(CONDITIONS[2:]) + " |", "|---|---|" + "---|" * len(CONDITIONS[2:])]
-    for policy in order:
-        conditions = newest[policy]["conditions"]
-        cells = [paired(conditions["own"], conditions[c]) if c in conditions else "" for c in CONDITIONS[2:]]
-        lines.append(f"| {POLICIES[policy][0]} | its own `own` | " + " | ".join(cells) + " |")
-    if "cotinyvla" in newest:
-        reference = newest["cotinyvla"]["conditions"]
-        lines += ["", "| policy | against CoTinyVLA, same condition: " + " | ".join(CONDITIONS) + " |"]
-        lines += ["|---|" + "---|" * len(CONDITIONS)]
-        for policy in order[1:] if order[0] == "cotinyvla" else order:
-            conditions = newest[policy]["conditions"]
-            cells = [
-                paired(reference[c], conditions[c]) if c in conditions and c in reference else "" for c in CONDITIONS
-            ]
-            lines.append(f"| {POLICIES[policy][0]} | " + " | ".join(cells) + " |")
+    for row in rows:
+        conditions = row["conditions"]
+        if cells := [paired(conditions["own"], conditions[c]) if c in conditions else "" for c in CONDITIONS[2:]]:
+            lines.append(f"| {run_label(row)} | " + " | ".join(cells) + " |")
+    references = [row for row in rows if row["policy"] == "cotinyvla"]
+    if references:
+        reference = references[-1]
+        lines += [
+            "",
+            f"Each run against {run_label(reference)} on the same condition and episodes (b: CoTinyVLA solved, the",
+            "other failed; c: the reverse):",
+            "",
+            "| run | " + " | ".join(CONDITIONS) + " |",
+            "|---|" + "---|" * len(CONDITIONS),
+        ]
+        for row in rows:
+            if row is reference:
+                continue
+            ours, theirs = reference["conditions"], row["conditions"]
+            cells = [paired(ours[c], theirs[c]) if c in theirs and c in ours else "" for c in CONDITIONS]
+            lines.append(f"| {run_label(row)} | " + " | ".join(cells) + " |")
     lines += ["", "Runs (command, commit, machine):", ""]
-    for policy in order:
-        row = newest[policy]
+    for row in rows:
         machine = row["machine"]
         lines.append(
-            f"- {policy}: `{row['command']}` at {row['commit']}, {row['date']}; {machine['device']}, "
-            f"{machine.get('cpu_capability', '')}, oneDNN bf16 {machine.get('onednn_bf16')}; "
+            f"- {run_label(row)}: `{row['command']}` at {row['commit']}, {row['date']}; {row.get('cpu', 'cpu')}, "
+            f"{machine.get('cpu_capability', '')}, oneDNN bf16 {machine.get('onednn_bf16')}, alone on the machine; "
             f"torch {machine['torch']}, transformers {machine['transformers']}, lerobot {row['lerobot']}"
         )
-    lines += ["", "Episodes (task, init state: solved + or -), per condition:", ""]
-    for policy in order:
-        for condition, episodes in newest[policy]["conditions"].items():
+    lines += ["", "Episodes (task@task of the init state:init state, + solved, - not), per condition:", ""]
+    for row in rows:
+        for condition, episodes in row["conditions"].items():
             marks = ", ".join(
                 f"{e['task_id']}@{e['init_state_task_id']}:{e['init_state']}{'+' if e['success'] else '-'}"
                 for e in episodes
             )
-            lines.append(f"- {policy}, {condition}: {marks}")
+            lines.append(f"- {run_label(row)}, {condition}: {marks}")
     return "\n".join(lines) + "\n"
 
 
@@ -288,7 +305,7 @@ def run_policy(args: argparse.Namespace) -> dict:
     run_training(command, args.out / args.policy / "train.log")
     minutes = round((time.time() - started) / 60, 1)
     checkpoint = train / "checkpoints" / "last" / "pretrained_model"
-    plans = sibling_plans(dataset)
+    plans = task_plans(dataset)
     conditions = {}
     for condition in conditions_for(args.policy, checkpoint):
         out = args.out / args.policy / f"eval_{condition}"
@@ -301,11 +318,22 @@ def run_policy(args: argparse.Namespace) -> dict:
         "commit": commit,
         "command": " ".join(["python", "benchmarks/language_benchmark.py", "OUT", *sys.argv[2:]]),
         "machine": environment(),
+        "cpu": cpu_model(),
         "lerobot": lerobot.__version__,
         "training": {"steps": steps, "minutes": minutes, "batch_size": BATCH_SIZE},
         "held_out_init_states": [TRAINED_INIT_STATES, TRAINED_INIT_STATES + args.held_out - 1],
         "conditions": conditions,
+        "task_plans": {str(task): plan for task, plan in plans.items()},
     }
+
+
+def cpu_model() -> str:
+    """The CPU's model name and core count (environment() names the kernels, not the chip)."""
+    cpuinfo = Path("/proc/cpuinfo")
+    names = [
+        line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")
+    ]
+    return f"{names[0] if names else 'cpu'}, {os.cpu_count()} cores"
 
 
 if __name__ == "__main__":
