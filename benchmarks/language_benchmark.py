@@ -55,6 +55,7 @@ import lerobot
 from closed_loop_peer import act_command
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
+from lerobot_cotinyvla.atomic_files import replace_atomically
 from lerobot_cotinyvla.bench.report import environment
 from lerobot_cotinyvla.closed_loop_evaluation import evaluate_checkpoint
 from lerobot_cotinyvla.data.cot_columns import CoTLabelIndex
@@ -64,6 +65,7 @@ from lerobot_cotinyvla.report.statistics import mcnemar_exact, wilson_interval
 
 SUITE = "libero_goal"
 TASKS = [8, 1, 4]  # the bowl on the plate, on the stove, on top of the cabinet
+PLACE = {8: "plate", 1: "stove", 4: "cabinet"}  # the word of each task's place in its PLAN and THINKs
 NEXT_TASK = dict(zip(TASKS, TASKS[1:] + TASKS[:1], strict=True))
 TRAINED_INIT_STATES, HELD_OUT_INIT_STATES = 4, 4
 RECORDED_STEPS, NOISY_REPEATS, IMAGE_SIZE, BATCH_SIZE = 300, 2, 64, 8
@@ -78,7 +80,7 @@ POLICIES = {
     "paraphrases_off": ("paraphrases off", ("--policy.paraphrase_prob=0.0",)),
     "act": ("LeRobot's ACT (reads no language)", None),
 }
-DEFAULT_STEPS = {"cotinyvla": 10000, "cot_off": 10000, "paraphrases_off": 10000, "act": 2000}
+DEFAULT_STEPS = {"cotinyvla": 10000, "cot_off": 10000, "paraphrases_off": 10000, "act": 1500}
 CONDITIONS = ["own", "swapped", "held_out_paraphrase", "politeness", "given_plan", "empty_plan"]
 NEEDS_A_PLAN, NEEDS_WORDS = {"given_plan", "empty_plan"}, {"held_out_paraphrase", "politeness"}
 # The paper's numbers for each cell, with where they stand: CoTinyVLA on LIBERO Goal (own: Table
@@ -154,6 +156,7 @@ def evaluate(checkpoint: Path, out: Path, condition: str, plans: dict[int, str],
             "init_state": e.init_state,
             "success": e.success,
             "plan": e.reasoning[0][0] if e.reasoning else None,
+            "last_think": e.reasoning[-1][1] if e.reasoning else None,
         }
         for result in results
         for e in result.episodes
@@ -207,7 +210,9 @@ def draw_table(rows: list[dict]) -> str:
     for row in rows:
         cells = [rate(row["conditions"][c]) if c in row["conditions"] else "not run" for c in CONDITIONS]
         first, last = row["held_out_init_states"]
-        training = f"{row['training']['minutes']}; init states {first}-{last}"
+        load = row["training"].get("load_average_before")
+        shared = " (shared)" if load is not None and load > 0.5 else ""
+        training = f"{row['training']['minutes']}{shared}; init states {first}-{last}"
         lines.append(f"| {run_label(row)} | {training} | " + " | ".join([*cells, instructed_plans(row)]) + " |")
     for policy in ("cotinyvla", "cot_off", "paraphrases_off"):
         paper = [paper_cell(policy, c) for c in CONDITIONS]
@@ -224,6 +229,19 @@ def draw_table(rows: list[dict]) -> str:
         conditions = row["conditions"]
         if cells := [paired(conditions["own"], conditions[c]) if c in conditions else "" for c in CONDITIONS[2:]]:
             lines.append(f"| {run_label(row)} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Where a contradictory PLAN took the bowl: the place the last THINK of each `given_plan` episode names:",
+        "",
+    ]
+    for row in rows:
+        if episodes := [e for e in row["conditions"].get("given_plan", []) if e.get("last_think")]:
+            plan_place = sum(PLACE[NEXT_TASK[e["task_id"]]] in e["last_think"] for e in episodes)
+            own_place = sum(PLACE[e["task_id"]] in e["last_think"] for e in episodes)
+            lines.append(
+                f"- {run_label(row)}: the given PLAN's place in {plan_place}/{len(episodes)}, the instruction's in "
+                f"{own_place}/{len(episodes)} (solved {sum(e['success'] for e in episodes)})"
+            )
     references = [row for row in rows if row["policy"] == "cotinyvla"]
     if references:
         reference = references[-1]
@@ -246,7 +264,8 @@ def draw_table(rows: list[dict]) -> str:
         machine = row["machine"]
         lines.append(
             f"- {run_label(row)}: `{row['command']}` at {row['commit']}, {row['date']}; {row.get('cpu', 'cpu')}, "
-            f"{machine.get('cpu_capability', '')}, oneDNN bf16 {machine.get('onednn_bf16')}, alone on the machine; "
+            f"{machine.get('cpu_capability', '')}, oneDNN bf16 {machine.get('onednn_bf16')}, load average "
+            f"{row['training'].get('load_average_before', 'unrecorded')} before training; "
             f"torch {machine['torch']}, transformers {machine['transformers']}, lerobot {row['lerobot']}"
         )
     lines += ["", "Episodes (task@task of the init state:init state, + solved, - not), per condition:", ""]
@@ -276,13 +295,15 @@ def main() -> None:
     parser.add_argument("--table", action="store_true", help="redraw the table from the results file and stop")
     args = parser.parse_args()
     results = args.results / f"{RESULTS_NAME}.json"
-    rows = json.loads(results.read_text()) if results.exists() else []
     if not args.table:
         if args.out is None or args.policy is None:
             parser.error("OUT and --policy are needed unless --table")
-        rows.append(run_policy(args))
+        row = run_policy(args)
         args.results.mkdir(parents=True, exist_ok=True)
-        results.write_text(json.dumps(rows, indent=1) + "\n")
+        # Read after the run: runs of other policies may have appended their rows meanwhile.
+        rows = [*(json.loads(results.read_text()) if results.exists() else []), row]
+        replace_atomically(results, (json.dumps(rows, indent=1) + "\n").encode())
+    rows = json.loads(results.read_text()) if results.exists() else []
     (args.results / f"{RESULTS_NAME}.md").write_text(draw_table(rows))
     print(draw_table(rows))
 
@@ -301,6 +322,7 @@ def run_policy(args: argparse.Namespace) -> dict:
     else:
         command = [*train_command(backbone, dataset, train, steps, BATCH_SIZE, IMAGE_SIZE), *extra]
     train.parent.mkdir(parents=True, exist_ok=True)
+    load_before = os.getloadavg()[0]  # above ~0.2 another job shared the 2 cores: minutes are not alone-minutes
     started = time.time()
     run_training(command, args.out / args.policy / "train.log")
     minutes = round((time.time() - started) / 60, 1)
@@ -320,7 +342,7 @@ def run_policy(args: argparse.Namespace) -> dict:
         "machine": environment(),
         "cpu": cpu_model(),
         "lerobot": lerobot.__version__,
-        "training": {"steps": steps, "minutes": minutes, "batch_size": BATCH_SIZE},
+        "training": {"steps": steps, "minutes": minutes, "batch_size": BATCH_SIZE, "load_average_before": load_before},
         "held_out_init_states": [TRAINED_INIT_STATES, TRAINED_INIT_STATES + args.held_out - 1],
         "conditions": conditions,
         "task_plans": {str(task): plan for task, plan in plans.items()},
