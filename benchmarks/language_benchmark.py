@@ -208,7 +208,7 @@ def draw_table(rows: list[dict]) -> str:
         "|" + "---|" * len(header),
     ]
     for row in rows:
-        cells = [rate(row["conditions"][c]) if c in row["conditions"] else "not run" for c in CONDITIONS]
+        cells = [rate(row["conditions"][c]) if c in row["conditions"] else not_run(row, c) for c in CONDITIONS]
         first, last = row["held_out_init_states"]
         load = row["training"].get("load_average_before")
         shared = " (shared)" if load is not None and load > 0.5 else ""
@@ -277,6 +277,12 @@ def draw_table(rows: list[dict]) -> str:
             )
             lines.append(f"- {run_label(row)}, {condition}: {marks}")
     return "\n".join(lines) + "\n"
+
+
+def not_run(row: dict, condition: str) -> str:
+    if row["policy"] == "act":
+        return "n/a: reads no words" if condition in NEEDS_WORDS else "n/a: no PLAN"
+    return "n/a: no PLAN" if condition in NEEDS_A_PLAN else "not run"
 
 
 def paper_cell(policy: str, condition: str) -> str:
