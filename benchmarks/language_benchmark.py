@@ -100,7 +100,8 @@ PAPER = {
 RESULTS_NAME = "language_benchmark_cpu"
 
 
-def conditions_for(policy: str, checkpoint: Path) -> list[str]:
+def conditions_for(checkpoint: Path) -> list[str]:
+    """The conditions the checkpoint can take: no PLAN interventions without a PLAN, no words for ACT."""
     config = json.loads((checkpoint / "config.json").read_text())
     if config["type"] != "cotinyvla":
         return ["own", "swapped"]
@@ -335,7 +336,7 @@ def run_policy(args: argparse.Namespace) -> dict:
     checkpoint = train / "checkpoints" / "last" / "pretrained_model"
     plans = task_plans(dataset)
     conditions = {}
-    for condition in conditions_for(args.policy, checkpoint):
+    for condition in conditions_for(checkpoint):
         out = args.out / args.policy / f"eval_{condition}"
         conditions[condition] = evaluate(checkpoint, out, condition, plans, args.eval_max_steps, args.held_out)
         print(condition, rate(conditions[condition]), flush=True)
