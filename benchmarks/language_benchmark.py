@@ -26,7 +26,7 @@ Every evaluation runs from init states 4-7, which the recording never used (`--e
 
 A condition a policy cannot take is not run (no PLAN to replace without CoT; no words for ACT to read).
 
-    .venv/bin/python benchmarks/language_benchmark.py OUT --policy cotinyvla    # one policy; about 30 minutes
+    .venv/bin/python benchmarks/language_benchmark.py OUT --policy cotinyvla    # one policy; about an hour
     .venv/bin/python benchmarks/language_benchmark.py OUT --policy act
     .venv/bin/python benchmarks/language_benchmark.py --table                   # redraw the table
     # the plumbing: --policy cotinyvla --steps 2 --held-out 1 --eval-max-steps 9 --results /tmp/language
@@ -80,7 +80,10 @@ POLICIES = {
     "paraphrases_off": ("paraphrases off", ("--policy.paraphrase_prob=0.0",)),
     "act": ("LeRobot's ACT (reads no language)", None),
 }
-DEFAULT_STEPS = {"cotinyvla": 10000, "cot_off": 10000, "paraphrases_off": 10000, "act": 1500}
+# 15000 steps: CoTinyVLA's release on the plate is learnt by then (12/12 own, against 9/12 at 10000), in 41 minutes
+# on 2 cores, inside the 45-minute budget of one configuration (results/language_benchmark_cpu.md). ACT's 1500
+# steps fill that budget.
+DEFAULT_STEPS = {"cotinyvla": 15000, "cot_off": 15000, "paraphrases_off": 15000, "act": 1500}
 CONDITIONS = ["own", "swapped", "held_out_paraphrase", "politeness", "given_plan", "empty_plan"]
 NEEDS_A_PLAN, NEEDS_WORDS = {"given_plan", "empty_plan"}, {"held_out_paraphrase", "politeness"}
 # The paper's numbers for each cell, with where they stand: CoTinyVLA on LIBERO Goal (own: Table
@@ -317,6 +320,8 @@ def main() -> None:
 
 def run_policy(args: argparse.Namespace) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # The commit the run starts from: later commits during an hour-long run must not claim its results.
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     train = args.out / args.policy / "train"
     if train.exists():
         raise SystemExit(f"error: {train} exists from an earlier run; remove it or choose another OUT")
@@ -340,7 +345,6 @@ def run_policy(args: argparse.Namespace) -> dict:
         out = args.out / args.policy / f"eval_{condition}"
         conditions[condition] = evaluate(checkpoint, out, condition, plans, args.eval_max_steps, args.held_out)
         print(condition, rate(conditions[condition]), flush=True)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     return {
         "policy": args.policy,
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
