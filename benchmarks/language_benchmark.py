@@ -101,6 +101,8 @@ PAPER = {
     "paraphrases_off": {"held_out_paraphrase": ("74.6 (full: 86.9)", "tab:ablation, Spatial, Language")},
 }
 RESULTS_NAME = "language_benchmark_cpu"
+# A 1-minute load average above this before training: another job shared the 2 cores, so the minutes are not alone.
+SHARED_LOAD = 0.5
 
 
 def conditions_for(checkpoint: Path) -> list[str]:
@@ -215,7 +217,7 @@ def draw_table(rows: list[dict]) -> str:
         cells = [rate(row["conditions"][c]) if c in row["conditions"] else not_run(row, c) for c in CONDITIONS]
         first, last = row["held_out_init_states"]
         load = row["training"].get("load_average_before")
-        shared = " (shared)" if load is not None and load > 0.5 else ""
+        shared = " (shared)" if load is not None and load > SHARED_LOAD else ""
         training = f"{row['training']['minutes']}{shared}; init states {first}-{last}"
         lines.append(f"| {run_label(row)} | {training} | " + " | ".join([*cells, instructed_plans(row)]) + " |")
     for policy in ("cotinyvla", "cot_off", "paraphrases_off"):
@@ -334,7 +336,7 @@ def run_policy(args: argparse.Namespace) -> dict:
     else:
         command = [*train_command(backbone, dataset, train, steps, BATCH_SIZE, IMAGE_SIZE), *extra]
     train.parent.mkdir(parents=True, exist_ok=True)
-    load_before = os.getloadavg()[0]  # above ~0.2 another job shared the 2 cores: minutes are not alone-minutes
+    load_before = os.getloadavg()[0]  # SHARED_LOAD reads it
     started = time.time()
     run_training(command, args.out / args.policy / "train.log")
     minutes = round((time.time() - started) / 60, 1)
