@@ -19,6 +19,8 @@ from lerobot_cotinyvla.envs.libero import (
     LIBERO_SUITES,
     THIRD_PERSON_KEY,
     episode_seed,
+    libero_suite,
+    libero_task_env_class,
     make_task_env,
     policy_observation,
     prepare_libero,
@@ -136,6 +138,36 @@ def test_fast_render_renders_every_episode_from_its_first_frame():
     for episode in range(2):
         difference = np.abs(first_frames[True, episode].astype(int) - first_frames[False, episode].astype(int))
         assert difference.mean() > 0.5, f"episode {episode}: the fast env rendered as LIBERO does"
+
+
+def test_episodes_run_step_for_step_as_in_lerobots_own_env():
+    """This package's LIBERO env builds the scene once less and renders only the frames its reset returns: two
+    episodes' observations (each reset's and each step's, frames and state) are LeRobot's `LiberoEnv`'s."""
+    from lerobot.sim.integrations.libero import LiberoEnv
+
+    prepare_libero()
+    settings = dict(
+        task_suite=libero_suite("libero_spatial"),
+        task_id=0,
+        task_suite_name="libero_spatial",
+        camera_name="agentview_image,robot0_eye_in_hand_image",
+        obs_type="pixels_agent_pos",
+        observation_height=32,
+        observation_width=32,
+    )
+    actions = np.random.default_rng(0).uniform(-1, 1, (2, 2, 7)).astype(np.float32)
+    episodes = {}
+    for env_class in (LiberoEnv, libero_task_env_class()):  # one env at a time (robosuite's GL contexts)
+        env = env_class(**settings)
+        try:
+            episodes[env_class] = [
+                [env.reset(seed=7 + k)[0]] + [env.step(action)[0] for action in actions[k]] for k in range(2)
+            ]
+        finally:
+            env.close()
+    stock, ours = episodes.values()
+    np.testing.assert_equal(ours, stock)
+    assert not np.array_equal(ours[0][0]["pixels"]["image"], ours[1][0]["pixels"]["image"])
 
 
 def test_episode_seeds_derive_from_the_seed_suite_task_and_episode():

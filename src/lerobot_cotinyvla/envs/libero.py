@@ -11,9 +11,11 @@ import importlib.util
 import os
 import uuid
 import zlib
+from contextlib import contextmanager, nullcontext
 from functools import cache
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 import yaml
@@ -158,26 +160,85 @@ def render_fast(robosuite_env) -> None:
     context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
 
+@contextmanager
+def frames_not_rendered(sim):
+    """Camera renders of a robosuite ``sim`` give blank frames until the block ends; its physics runs as ever.
+
+    LeRobot's reset renders both cameras at each of about 15 observation refreshes (three in robosuite's hard
+    reset, the init state's, one per settle step), and only the last settle step's frames reach the policy.
+    Without a GPU a render costs about a tenth of a second. Rendering changes no simulation state, so the init
+    state and all settle steps but the last can go unrendered and every observation stays as it was
+    (benchmarks/results/libero_reset_cpu.md: later resets 1.59-1.77x faster, every observation equal).
+    """
+
+    def blank(width=None, height=None, *, camera_name=None, depth=False, **_):
+        frame = np.zeros((height, width, 3), dtype=np.uint8)
+        return (frame, np.zeros((height, width), dtype=np.float32)) if depth else frame
+
+    sim.render = blank  # this sim only (a hard reset builds the next); robosuite's MjSim.render again after
+    try:
+        yield
+    finally:
+        del sim.render
+
+
 @cache
 def libero_task_env_class() -> type:
-    """LeRobot's `LiberoEnv` with an optional fast renderer, built on first use (importing LIBERO is slow
-    and needs its config in place)."""
-    from lerobot.sim.integrations.libero import LiberoEnv
+    """LeRobot's `LiberoEnv` with an optional fast renderer and a cheaper reset, built on first use (importing
+    LIBERO is slow and needs its config in place)."""
+    from lerobot.sim.integrations.libero import LiberoEnv, get_libero_dummy_action
+    from libero.libero.envs import OffScreenRenderEnv
 
     class LiberoTaskEnv(LiberoEnv):
-        """``fast_render``: every episode from its first frame rendered by `render_fast` (LIBERO's hard
-        reset builds a new renderer, so it is set again after each reset)."""
+        """LeRobot's `LiberoEnv`, observation for observation, with a cheaper start and reset.
+
+        ``fast_render``: every episode from its first frame rendered by `render_fast` (LIBERO's hard reset
+        builds a new renderer, so it is set again after each reset).
+        """
 
         def __init__(self, *args, fast_render: bool = False, **kwargs):
             super().__init__(*args, **kwargs)
             self.fast_render = fast_render
 
+        def _ensure_env(self) -> None:
+            """LeRobot's LIBERO env, without the hard reset LeRobot runs right after building it: every `reset`
+            starts with a hard reset of its own, which builds the scene again after seeding."""
+            if self._env is None and self.hard_reset:
+                self._env = OffScreenRenderEnv(
+                    bddl_file_name=self._task_bddl_file,
+                    camera_heights=self.observation_height,
+                    camera_widths=self.observation_width,
+                    control_freq=self.control_freq,
+                    hard_reset=True,
+                )
+            super()._ensure_env()
+
         def reset(self, seed=None, **kwargs):
-            observation, info = super().reset(seed=seed, **kwargs)
+            """LeRobot's reset (seed, LIBERO's reset, the init state, `num_steps_wait` no-op steps to settle, the
+            control mode), rendering only the frames it returns (`frames_not_rendered`)."""
+            self._ensure_env()
+            gym.Env.reset(self, seed=seed)
+            self._env.seed(seed)
+            raw_observation = self._env.reset()
+            rendered_steps = 0 if self.fast_render else min(1, self.num_steps_wait)  # the last settle step's
+            settled_unseen = self.num_steps_wait - rendered_steps
+            with frames_not_rendered(self._env.env.sim) if self.fast_render or settled_unseen else nullcontext():
+                if self.init_states and self._init_states is not None:
+                    init_state = self._init_states[self.init_state_id % len(self._init_states)]
+                    raw_observation = self._env.set_init_state(init_state)
+                    self.init_state_id += self._reset_stride
+                for _ in range(settled_unseen):
+                    raw_observation, *_ = self._env.step(get_libero_dummy_action())
+            for _ in range(rendered_steps):
+                raw_observation, *_ = self._env.step(get_libero_dummy_action())
+            if self.control_mode not in ("absolute", "relative"):
+                raise ValueError(f"control_mode: expected 'absolute' or 'relative', got {self.control_mode!r}")
+            for robot in self._env.robots:
+                robot.controller.use_delta = self.control_mode == "relative"
             if self.fast_render:
                 render_fast(self._env.env)
-                observation = self._format_raw_obs(self._env.env._get_observations(force_update=True))
-            return observation, info
+                raw_observation = self._env.env._get_observations(force_update=True)
+            return self._format_raw_obs(raw_observation), {"is_success": False}
 
     return LiberoTaskEnv
 
