@@ -30,17 +30,17 @@ import tests.test_closed_loop as closed_loop
 from lerobot_cotinyvla.envs import libero_protocol
 from lerobot_cotinyvla.policy.inference.engine import ClosedLoopEngine
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone
+from tests.support.closed_loop_training import TWO_TASKS, record_label_and_train
 
-TEST = closed_loop.test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_says
 TASKS, START, SUITE = closed_loop.QUICKSTART_TASK_IDS, closed_loop.QUICKSTART_TASK_IDS[0], closed_loop.QUICKSTART_SUITE
 
 
 def run_seed(seed: int, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    command = closed_loop.train_command
-    closed_loop.train_command = lambda *args, **kwargs: [*command(*args, **kwargs), f"--seed={seed}"]
+    backbone = write_tiny_backbone(out / "backbone", overwrite=True)
+    trained = record_label_and_train(out, backbone, **TWO_TASKS, train_flags=(f"--seed={seed}",))
     try:
-        TEST(write_tiny_backbone(out / "backbone", overwrite=True), out)
+        closed_loop.does_what_each_instruction_says(*trained, out)
         print(f"seed {seed}: passed")
     except AssertionError as failure:
         print(f"seed {seed}: failed: {failure}")

@@ -24,7 +24,32 @@ from lerobot_cotinyvla.policy.processor_cotinyvla import make_cotinyvla_pre_post
 from lerobot_cotinyvla.policy.tiny_backbone import write_tiny_backbone  # noqa: E402
 from tests.support.batches import policy_features  # noqa: E402
 from tests.support.cli_runs import LEROBOT_TRAIN, run_offline, so101_training_args  # noqa: E402
+from tests.support.closed_loop_training import TrainingInBackground  # noqa: E402
 from tests.support.tiny_datasets import build_dataset, build_so101_dataset  # noqa: E402
+
+# The default run's closed-loop test, whose recording and training run beside the tests before it.
+TWO_TASK_TEST = "test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_says"
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The two-task closed-loop test runs last, so that its training overlaps the rest of the run."""
+    items.sort(key=lambda item: item.name == TWO_TASK_TEST)  # a stable sort: the others keep their order
+
+
+@pytest.fixture(scope="session", autouse=True)
+def two_task_training(request, tmp_path_factory):
+    """The two-task test's recording and training (`closed_loop_training.TWO_TASKS`), started with the run's first
+    test when that test is selected and LIBERO's assets are there; None otherwise. Its training takes one compute
+    thread for minutes while most tests keep one of two cores busy, so starting it first takes most of its time
+    off the run's."""
+    selected = any(item.name == TWO_TASK_TEST for item in request.session.items)
+    if not selected or "COTINYVLA_LIBERO_ASSETS" not in os.environ:
+        yield None
+        return
+    out = tmp_path_factory.mktemp("two_task_training")
+    training = TrainingInBackground(out, write_tiny_backbone(out / "backbone"))
+    yield training
+    training.stop()
 
 
 @pytest.fixture(scope="session")

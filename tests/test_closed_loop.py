@@ -21,7 +21,10 @@ training and evaluation too. Four breaks each fail it (docs/closed_loop_test.md)
   than reversed. 8-step chunks are smooth enough that a reversed checkpoint can still solve its episode.
 - Un-normalisation. Without the saved postprocessor's unnormaliser both episodes run to the cap.
 
-The one-task test (libero_spatial task 0 from one demonstration) is slow: the two-task test covers what it did.
+The recording and the 3600 training steps take most of the test's time on one compute thread, so
+`tests/conftest.py` starts them beside the run's first test and runs this test last
+(`tests/support/closed_loop_training.py`). The one-task test (libero_spatial task 0 from one demonstration) is
+slow: the two-task test covers what it did.
 """
 
 import json
@@ -36,25 +39,16 @@ from lerobot.envs import make_env, make_env_pre_post_processors, prepare_canonic
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import OBS_IMAGES
 
-from lerobot_cotinyvla.data.annotate import annotate, rule_labeller
-from lerobot_cotinyvla.data.demos import record_demos
-from lerobot_cotinyvla.data.paraphrase import libero_instructions, paraphrases_for
 from lerobot_cotinyvla.envs.libero import PROTOCOL_SEED
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv
-from lerobot_cotinyvla.quickstart import (
-    QUICKSTART_EXPERT,
-    QUICKSTART_SUITE,
-    QUICKSTART_TASK_IDS,
-    run_training,
-    train_command,
-)
+from lerobot_cotinyvla.quickstart import QUICKSTART_SUITE, QUICKSTART_TASK_IDS
 from tests.support.cli_runs import run_lerobot_eval
+from tests.support.closed_loop_training import IMAGE_SIZE, record_label_and_train
 
 pytestmark = pytest.mark.skipif(
     "COTINYVLA_LIBERO_ASSETS" not in os.environ, reason="needs the offline LIBERO assets (../shared/libero-assets)"
 )
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-IMAGE_SIZE = 64
 
 
 def executed_on_the_demonstration(checkpoint: Path, dataset: Path) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -94,43 +88,19 @@ def first_frames_seen_in_lerobot_eval(dataset: Path, suite: str, task_id: int) -
     return {key: seen[key][0] for key in cameras}, {key: recorded[key] for key in cameras}
 
 
-def train_on_demonstrations(
-    suite: str, task_ids: tuple[int, ...], init_states: int, steps: int, backbone: Path, tmp_path: Path
-) -> Path:
-    """Record each task's demonstrations from its first ``init_states`` init states, check lerobot-eval's first
-    frames against the recording's, label, train; returns the checkpoint after checking its chunks execute in
-    order."""
-    dataset = tmp_path / "dataset"
-    demos = record_demos(
-        dataset,
-        [(suite, task_id) for task_id in task_ids],
-        episodes_per_task=init_states,
-        max_steps=250,
-        image_size=IMAGE_SIZE,
-        noisy_repeats=2,
-        expert=QUICKSTART_EXPERT,
-        fast_render=True,
-    )
-    assert {demo.task_id for demo in demos if demo.success} == set(task_ids)
-    seen, recorded_frames = first_frames_seen_in_lerobot_eval(dataset, suite, task_ids[0])
+def check_frames_and_chunk_order(dataset: Path, checkpoint: Path, suite: str, task_id: int) -> None:
+    """lerobot-eval's first frames of the task's first episode must match the recording's (upright), and the saved
+    policy fed the first demonstration must execute each chunk closer to the recorded actions in order than
+    reversed."""
+    seen, recorded_frames = first_frames_seen_in_lerobot_eval(dataset, suite, task_id)
     for camera, frame in seen.items():  # video-coded 64x64 frames: a few hundredths apart upright
         gap = (frame - recorded_frames[camera]).abs().mean()
         assert gap < 0.05, f"{camera}: lerobot-eval's first frame is {gap:.2f} off the recording's (orientation?)"
-    annotate(
-        dataset,
-        rule_labeller(every_chunk=True),
-        paraphrases=lambda task: paraphrases_for(task, seed=42),
-        known_instructions=set(libero_instructions()),
-    )
-    train = tmp_path / "train"
-    run_training(train_command(backbone, dataset, train, steps, 8, IMAGE_SIZE), tmp_path / "train.log")
-    checkpoint = train / "checkpoints" / "last" / "pretrained_model"
     executed, recorded, steps_per_chunk = executed_on_the_demonstration(checkpoint, dataset)
     chunks = len(executed) // steps_per_chunk * steps_per_chunk
     in_order = (executed[:chunks] - recorded[:chunks]).abs().mean()
     reversed_chunks = executed[:chunks].reshape(-1, steps_per_chunk, 7).flip(1).reshape(chunks, 7)
     assert in_order < (reversed_chunks - recorded[:chunks]).abs().mean(), "the chunk is executed out of order"
-    return checkpoint
 
 
 def evaluate(checkpoint: Path, suite: str, out: Path, *env_flags: str) -> list[dict]:
@@ -155,7 +125,8 @@ def evaluate(checkpoint: Path, suite: str, out: Path, *env_flags: str) -> list[d
 @pytest.mark.slow
 def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(tiny_backbone, tmp_path):
     """libero_spatial task 0 after 2000 training steps, within LeRobot's 280-step budget for the suite."""
-    checkpoint = train_on_demonstrations("libero_spatial", (0,), 1, 2000, tiny_backbone, tmp_path)
+    dataset, checkpoint = record_label_and_train(tmp_path, tiny_backbone, "libero_spatial", (0,), 1, 2000)
+    check_frames_and_chunk_order(dataset, checkpoint, "libero_spatial", 0)
     (record,) = evaluate(
         checkpoint, "libero_spatial", tmp_path / "eval", "--env.task_ids=[0]", "--env.episode_length=280"
     )
@@ -163,17 +134,15 @@ def test_a_policy_trained_on_one_demonstration_solves_its_task_in_lerobot_eval(t
     assert record["success"], f"not solved in {record['steps']} steps: {record['chunks'][-1]['think']}"
 
 
-def test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_says(tiny_backbone, tmp_path):
-    """The quickstart's tasks and training (libero_goal's bowl to the stove and to the top of the cabinet, two
-    init states each, 3600 steps), both evaluated from the first task's init state 0, within LeRobot's budget
-    for the suite."""
+def does_what_each_instruction_says(dataset: Path, checkpoint: Path, out: Path) -> None:
+    """The two-task test on a recording and checkpoint of its setting (`closed_loop_training.TWO_TASKS`)."""
     tasks, start = QUICKSTART_TASK_IDS, QUICKSTART_TASK_IDS[0]
-    checkpoint = train_on_demonstrations(QUICKSTART_SUITE, tasks, 2, 3600, tiny_backbone, tmp_path)
+    check_frames_and_chunk_order(dataset, checkpoint, QUICKSTART_SUITE, start)
     task_ids = ",".join(map(str, tasks))
     records = evaluate(
         checkpoint,
         QUICKSTART_SUITE,
-        tmp_path / "eval",
+        out / "eval",
         f"--env.task_ids=[{task_ids}]",
         f"--env.init_states_from=[{start},{start}]",
     )
@@ -182,3 +151,10 @@ def test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_s
         assert (record["init_state_task_id"], record["init_state"]) == (start, 0)
         steps, last = record["steps"], record["chunks"][-1]["think"]
         assert record["success"], f"{record['task']!r} from task {start}'s init state 0 ({steps} steps): {last}"
+
+
+def test_a_policy_trained_on_two_tasks_of_one_scene_does_what_each_instruction_says(two_task_training, tmp_path):
+    """The quickstart's tasks and training (libero_goal's bowl to the stove and to the top of the cabinet, two
+    init states each, 3600 steps), both evaluated from the first task's init state 0, within LeRobot's budget
+    for the suite. The recording and training ran beside the tests before this one (`two_task_training`)."""
+    does_what_each_instruction_says(*two_task_training.result(), tmp_path)
