@@ -32,6 +32,11 @@ IMAGE_SIZE = 64
 TWO_TASKS = dict(suite=QUICKSTART_SUITE, task_ids=QUICKSTART_TASK_IDS, init_states=2, steps=3600)
 
 
+def trained_outputs(out: Path) -> tuple[Path, Path]:
+    """Where `record_label_and_train` into ``out`` leaves the dataset and the last checkpoint."""
+    return out / "dataset", out / "train" / "checkpoints" / "last" / "pretrained_model"
+
+
 def record_label_and_train(
     out: Path,
     backbone: Path,
@@ -43,7 +48,7 @@ def record_label_and_train(
 ) -> tuple[Path, Path]:
     """Record each task's demonstrations from its first ``init_states`` init states (two DART repeats each, the
     quickstart's expert, the fast renderer), label them, train; returns the dataset and the last checkpoint."""
-    dataset = out / "dataset"
+    dataset, checkpoint = trained_outputs(out)
     demos = record_demos(
         dataset,
         [(suite, task_id) for task_id in task_ids],
@@ -65,7 +70,7 @@ def record_label_and_train(
     )
     command = [*train_command(backbone, dataset, out / "train", steps, 8, IMAGE_SIZE), *train_flags]
     run_training(command, out / "train.log")
-    return dataset, out / "train" / "checkpoints" / "last" / "pretrained_model"
+    return dataset, checkpoint
 
 
 class TrainingInBackground:
@@ -86,7 +91,7 @@ class TrainingInBackground:
         """The dataset and checkpoint once the process has ended; an AssertionError with its log if it failed."""
         if self.process.wait() != 0:
             raise AssertionError(f"recording or training failed (exit {self.process.returncode}):\n{self.tail()}")
-        return self.out / "dataset", self.out / "train" / "checkpoints" / "last" / "pretrained_model"
+        return trained_outputs(self.out)
 
     def tail(self) -> str:
         lines = self.log.read_text(errors="replace").splitlines()
