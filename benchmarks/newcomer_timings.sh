@@ -2,7 +2,8 @@
 # The timings a newcomer relies on, measured as a newcomer meets them: this repository's HEAD cloned into a
 # fresh folder beside it (so `../shared/libero-assets` resolves as in a checkout), then the README's commands
 # there, each timed in wall minutes: `.ci/setup`, `.venv/bin/cotinyvla quickstart`, `.venv/bin/python -m pytest`.
-# A part's output goes to CLONE.PART.log beside the clone. Each part run appends a row (date, commit, part, exact
+# A part's output goes to CLONE.PART.log beside the clone. The clone stays for later parts (`--clone DIR`); with its
+# venv it takes about 8 GB, so remove it when done. Each part run appends a row (date, commit, part, exact
 # command, minutes, exit status, machine, versions, load average before it) to
 # benchmarks/results/newcomer_timings_cpu.json and redraws newcomer_timings_cpu.md from it; earlier rows stay.
 #
