@@ -21,7 +21,7 @@ import time
 import numpy as np
 import torch
 
-from lerobot_cotinyvla.envs.libero import libero_suite, libero_task_env_class, prepare_libero, render_fast
+from lerobot_cotinyvla.envs.libero import libero_task_env_class, prepare_libero, render_fast, task_env_settings
 
 
 def stock_env_class(fast_render: bool) -> type:
@@ -70,15 +70,7 @@ def run(env_class: type, kwargs: dict, episodes: int, steps: int, actions: np.nd
 def measure(args: argparse.Namespace) -> list[tuple[bool, int, list, list]]:
     """Per renderer and round: the stock env's and this package's seconds per reset, their observations checked."""
     prepare_libero()
-    settings = dict(
-        task_suite=libero_suite(args.suite),
-        task_id=args.task_id,
-        task_suite_name=args.suite,
-        camera_name="agentview_image,robot0_eye_in_hand_image",
-        obs_type="pixels_agent_pos",
-        observation_height=args.image_size,
-        observation_width=args.image_size,
-    )
+    settings = task_env_settings(args.suite, args.task_id, args.image_size)
     actions = np.random.default_rng(0).uniform(-1, 1, (args.episodes, args.steps, 7)).astype(np.float32)
     actions[..., 6] = np.sign(actions[..., 6])
     rows = []

@@ -19,11 +19,11 @@ from lerobot_cotinyvla.envs.libero import (
     LIBERO_SUITES,
     THIRD_PERSON_KEY,
     episode_seed,
-    libero_suite,
     libero_task_env_class,
     make_task_env,
     policy_observation,
     prepare_libero,
+    task_env_settings,
 )
 from lerobot_cotinyvla.envs.libero_protocol import CoTinyVLALiberoEnv, envhub_observation
 from lerobot_cotinyvla.errors import InputError
@@ -146,15 +146,7 @@ def test_episodes_run_step_for_step_as_in_lerobots_own_env():
     from lerobot.sim.integrations.libero import LiberoEnv
 
     prepare_libero()
-    settings = dict(
-        task_suite=libero_suite("libero_spatial"),
-        task_id=0,
-        task_suite_name="libero_spatial",
-        camera_name="agentview_image,robot0_eye_in_hand_image",
-        obs_type="pixels_agent_pos",
-        observation_height=32,
-        observation_width=32,
-    )
+    settings = task_env_settings("libero_spatial", 0, 32)
     actions = np.random.default_rng(0).uniform(-1, 1, (2, 2, 7)).astype(np.float32)
     episodes = {}
     for env_class in (LiberoEnv, libero_task_env_class()):  # one env at a time (robosuite's GL contexts)

@@ -124,11 +124,9 @@ def suite_instructions(suite_name: str) -> list[str]:
     return [suite.get_task(i).language for i in range(suite.n_tasks)]
 
 
-def make_task_env(suite_name: str, task_id: int, image_size: int, fast_render: bool = False):
-    """LeRobot's gym LIBERO env for one task (both cameras, 8-dim state; `fast_render` as in
-    `libero_task_env_class`), returning LIBERO's raw observations (`policy_observation` converts them)."""
-    prepare_libero()
-    return libero_task_env_class()(
+def task_env_settings(suite_name: str, task_id: int, image_size: int) -> dict:
+    """The arguments of LeRobot's `LiberoEnv` for one task: both cameras at ``image_size``, the 8-dim state."""
+    return dict(
         task_suite=libero_suite(suite_name),
         task_id=task_id,
         task_suite_name=suite_name,
@@ -136,8 +134,14 @@ def make_task_env(suite_name: str, task_id: int, image_size: int, fast_render: b
         obs_type="pixels_agent_pos",
         observation_height=image_size,
         observation_width=image_size,
-        fast_render=fast_render,
     )
+
+
+def make_task_env(suite_name: str, task_id: int, image_size: int, fast_render: bool = False):
+    """LeRobot's gym LIBERO env for one task (`task_env_settings`; `fast_render` as in `libero_task_env_class`),
+    returning LIBERO's raw observations (`policy_observation` converts them)."""
+    prepare_libero()
+    return libero_task_env_class()(**task_env_settings(suite_name, task_id, image_size), fast_render=fast_render)
 
 
 def render_fast(robosuite_env) -> None:
@@ -171,7 +175,7 @@ def frames_not_rendered(sim):
     (benchmarks/results/libero_reset_cpu.md: later resets 1.59-1.77x faster, every observation equal).
     """
 
-    def blank(width=None, height=None, *, camera_name=None, depth=False, **_):
+    def blank(width=None, height=None, *, depth=False, **_):  # robosuite also passes camera_name
         frame = np.zeros((height, width, 3), dtype=np.uint8)
         return (frame, np.zeros((height, width), dtype=np.float32)) if depth else frame
 
